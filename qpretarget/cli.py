@@ -114,18 +114,59 @@ def _bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_bench_models() -> list[str]:
-    """The built-in hand-arm, and the real Shadow Hand when ../shared is beside us."""
+def _eval_paper(args: argparse.Namespace) -> int:
+    from .evaluation import (
+        EvalConfig,
+        format_lag_table,
+        format_table_one,
+        format_table_two,
+        run_paper_evaluation,
+    )
+
+    overrides = {"model": args.model}
+    if args.seeds is not None:
+        overrides["seeds"] = args.seeds
+    if args.landmarks != "none":
+        landmarks = args.landmarks or _shared_file("data/human_hand_video_landmarks.npz")
+        overrides["landmarks"] = str(landmarks) if landmarks else None
+    config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
+    print(f"qpretarget eval paper{' --quick' if args.quick else ''}: model {config.model}, "
+          f"{config.seeds} seed(s), {config.duration:g} s trajectories, real landmarks: "
+          f"{config.landmarks or 'none (not found; pass --landmarks FILE)'}")
+    results = run_paper_evaluation(config, args.out, progress=None if not args.quiet else False)
+    print("\nTable I, mean error over all finger points [mm] (true motion):")
+    print(format_table_one(results["table_i"]))
+    print("\nTable II, slow trajectory:")
+    print(format_table_two(results["table_ii"]))
+    print("\nLag and jitter:")
+    print(format_lag_table(results["lag"]))
+    if results["real"]:
+        print(f"\nReal landmarks ({results['real']['file']}), all finger points [mm]:")
+        print(format_table_one(results["real"]["table_i"], paper=False))
+        print(format_table_two(results["real"]["table_ii"], paper=False))
+    print("\nGoals:")
+    for goal in results["goals"]:
+        print(f"  {'met' if goal['met'] else 'NOT met'}: {goal['goal']}. {goal['evidence']}")
+    print(f"self-check: {'; '.join(results['problems']) or 'ok'}")
+    print(f"wall time {results['timing']['total_s']:.0f} s; wrote {Path(args.out) / 'report.md'}"
+          f" and {Path(args.out) / 'results.json'}")
+    return 1 if results["problems"] else 0
+
+
+def _shared_file(relative: str) -> Path | None:
+    """A file of ../shared (or $QPRETARGET_SHARED) when it is there."""
     import os
 
-    models = ["shadow_ur10"]
     for root in (os.environ.get("QPRETARGET_SHARED"), "../shared", "shared"):
-        if root and (Path(root) / "models/shadow_hand/right_hand.xml").is_file():
-            models.insert(0, str(Path(root) / "models/shadow_hand/right_hand.xml"))
-            break
-    else:
-        models.insert(0, "shadow_hand")
-    return models
+        if root and (Path(root) / relative).is_file():
+            return Path(root) / relative
+    return None
+
+
+def _default_bench_models() -> list[str]:
+    """The built-in hand-arm, and the real Shadow Hand when ../shared is beside us."""
+    menagerie = _shared_file("models/shadow_hand/right_hand.xml")
+    return [str(menagerie) if menagerie else "shadow_hand", "shadow_ur10"]
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -191,6 +232,22 @@ def build_parser() -> argparse.ArgumentParser:
     step.add_argument("--quick", action="store_true", help="300 steps (for CI)")
     step.add_argument("--json", default=None, help="write the rows as JSON")
     step.set_defaults(func=_bench_step)
+
+    evaluate = sub.add_parser("eval", help="evaluations: the paper's experiments")
+    eval_sub = evaluate.add_subparsers(dest="eval_command", required=True)
+    paper = eval_sub.add_parser("paper", help="reproduce the paper's Tables I-II, Fig. 6-9 "
+                                "and its lag, on synthetic and real data")
+    paper.add_argument("--out", required=True, help="output folder (report.md, results.json, "
+                       "figures)")
+    paper.add_argument("--model", default="shadow_ur10", help="model name or MJCF path")
+    paper.add_argument("--seeds", type=int, default=None, help="runs per configuration "
+                       "(default 3; 1 with --quick)")
+    paper.add_argument("--landmarks", default=None, help="real landmarks file (default: the "
+                       "one in ../shared when present; 'none' to leave the real tables out)")
+    paper.add_argument("--quick", action="store_true", help="short trajectories, one seed "
+                       "(for CI): the same tables, smaller")
+    paper.add_argument("--quiet", action="store_true", help="no progress bar")
+    paper.set_defaults(func=_eval_paper)
 
     models = sub.add_parser("models", help="list the built-in models and keypoint maps")
     models.set_defaults(func=_models)

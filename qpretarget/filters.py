@@ -366,8 +366,21 @@ def make_filter(name: str, **params: Any) -> ArrayFilter:
         >>> make_filter("one-euro", min_cutoff=0.5, beta=2.0).beta
         2.0
     """
+    return FILTERS[filter_name(name)](**params)
+
+
+def filter_name(name: str) -> str:
+    """The registered name of a filter given by any accepted spelling.
+
+    Raises:
+        UnknownFilter: The name is not one of :data:`FILTERS` nor an accepted alias.
+
+    Example:
+        >>> filter_name("1euro")
+        'one-euro'
+    """
     key = name.strip().lower()
     key = _ALIASES.get(key, key)
     if key not in FILTERS:
         raise UnknownFilter(name, FILTERS)
-    return FILTERS[key](**params)
+    return key

@@ -16,11 +16,7 @@ def plot_finger_errors(result: RetargetResult, path: str | Path, title: str | No
     Example:
         >>> # plot_finger_errors(RetargetResult.load("out.npz"), "errors.png")
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     valid = np.all(np.isfinite(result.desired[:, 1:]), axis=(1, 2))
     rows = np.nonzero(valid)[0][sample_indices(result.t[valid], ERROR_SAMPLE_RATE)]
     errors = point_errors(result.desired[rows], result.robot_points[rows])
@@ -33,9 +29,74 @@ def plot_finger_errors(result: RetargetResult, path: str | Path, title: str | No
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="upper right")
     axis.set_title(title or f"{result.settings.get('controller', '')} on {result.model}")
-    figure.tight_layout()
+    return _save(figure, path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    figure.tight_layout()
     figure.savefig(path)
-    plt.close(figure)
+    _pyplot().close(figure)
     return path
+
+
+def plot_point_errors_by_method(results: dict[str, RetargetResult], points: list[int],
+                                path: str | Path, title: str) -> Path:
+    """Write a PNG of the summed error of ``points`` over time, one line per method [mm].
+
+    Like the paper's Fig. 8 (index tip and its two top joints) and Fig. 9 (index tip
+    alone): each result's ``desired`` is the reference the error is taken against.
+
+    Example:
+        >>> # plot_point_errors_by_method({"qp-weighted": result}, [8], "fig9.png", "tip")
+    """
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for label, result in results.items():
+        valid = np.all(np.isfinite(result.desired[:, points]), axis=(1, 2))
+        rows = np.nonzero(valid)[0][sample_indices(result.t[valid], ERROR_SAMPLE_RATE)]
+        errors = point_errors(result.desired[rows], result.robot_points[rows])[:, points]
+        axis.plot(result.t[rows] - result.t[0], errors.sum(axis=1) * 1e3, label=label)
+    axis.set_xlabel("time [s]")
+    axis.set_ylabel("error, summed over the points [mm]")
+    axis.set_yscale("log")
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend(loc="upper right")
+    axis.set_title(title)
+    return _save(figure, path)
+
+
+def plot_step_responses(curves: dict[str, tuple[np.ndarray, np.ndarray]], step_time: float,
+                        path: str | Path, title: str) -> Path:
+    """Write a PNG of step responses: progress (0 before, 1 at the target) against time.
+
+    Example:
+        >>> import tempfile
+        >>> t = np.linspace(0.0, 2.0, 21)
+        >>> path = Path(tempfile.mkdtemp()) / "step.png"
+        >>> plot_step_responses({"ideal": (t, (t >= 1).astype(float))}, 1.0, path,
+        ...                     "a step").stat().st_size > 0
+        True
+    """
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(8, 4.5), dpi=110)
+    for label, (t, progress) in curves.items():
+        axis.plot(t - step_time, progress, label=label)
+    axis.axhline(0.5, color="grey", linestyle=":", linewidth=1)
+    axis.axvline(0.0, color="grey", linestyle=":", linewidth=1)
+    axis.set_xlabel("time since the step [s]")
+    axis.set_ylabel("fingertip progress [-]")
+    axis.grid(True, alpha=0.3)
+    axis.legend(loc="lower right")
+    axis.set_title(title)
+    return _save(figure, path)

@@ -24,6 +24,7 @@ import numpy as np
 from .control import make_controller
 from .control.base import Controller
 from .exceptions import InvalidParameter
+from .filters import ArrayFilter
 from .keypoints import NUM_KEYPOINTS, check_sequence
 from .models import KeypointMap, RobotModel, load_model
 from .preprocess import Preprocessor
@@ -45,6 +46,12 @@ class Retargeter:
         control_rate: Control steps per second [Hz].
         keypoint_map: Keypoint map for an external model (see :func:`load_model`).
         track_palm: Drive the palm pose with the arm (default: when the model has an arm).
+        pose_alpha: Low-pass factor of the palm pose (default: ``alpha``).
+        keypoint_filter: Filter of the raw keypoints: the paper's ``"lowpass"`` (default,
+            with ``alpha``), ``"one-euro"``, or a filter object (see
+            :class:`~qpretarget.preprocess.Preprocessor`).
+        filter_params: Arguments of a filter given by name, e.g.
+            ``{"min_cutoff": 0.5, "beta": 20.0}`` for ``"one-euro"``.
         controller_params: Passed to the controller.
 
     Example:
@@ -58,6 +65,8 @@ class Retargeter:
                  control_rate: float = 100.0,
                  keypoint_map: str | Path | Mapping[str, Any] | KeypointMap | None = None,
                  track_palm: bool | None = None, pose_alpha: float | None = None,
+                 keypoint_filter: str | ArrayFilter | None = None,
+                 filter_params: dict[str, Any] | None = None,
                  **controller_params: Any):
         if control_rate <= 0:
             raise InvalidParameter(f"control_rate must be positive [Hz], got {control_rate}.")
@@ -67,7 +76,9 @@ class Retargeter:
         self.control_rate = float(control_rate)
         self.dt = 1.0 / self.control_rate
         self.track_palm = self.robot.has_arm if track_palm is None else bool(track_palm)
-        self.preprocessor = Preprocessor(self.robot, alpha=alpha, pose_alpha=pose_alpha)
+        self.preprocessor = Preprocessor(self.robot, alpha=alpha, pose_alpha=pose_alpha,
+                                         keypoint_filter=keypoint_filter,
+                                         filter_params=filter_params)
         self._data = mujoco.MjData(self.robot.model)
         self.q = self.robot.initial_q()
         self.controller.reset(self.q)
@@ -75,6 +86,8 @@ class Retargeter:
         self.settings: dict[str, Any] = {
             "model": self.robot.name, "controller": self.controller.name,
             "alpha": alpha, "pose_alpha": self.preprocessor.pose_alpha,
+            "keypoint_filter": type(self.preprocessor.keypoint_filter).__name__,
+            "filter_params": dict(filter_params or {}),
             "control_rate": self.control_rate, "track_palm": self.track_palm,
             "keypoint_map": self.robot.keypoint_map.source,
             "controller_params": {k: v for k, v in controller_params.items()
@@ -88,9 +101,13 @@ class Retargeter:
         self.preprocessor.reset()
         self.targets = None
 
-    def update(self, keypoints: np.ndarray) -> bool:
-        """Take one HPE reading (21, 3) [m]; return False if it was skipped (non-finite)."""
-        targets = self.preprocessor.process(keypoints)
+    def update(self, keypoints: np.ndarray, t: float | None = None) -> bool:
+        """Take one HPE reading (21, 3) [m] taken at ``t`` [s]; False if it was skipped.
+
+        A reading with a non-finite coordinate is skipped. ``t`` matters only to a filter
+        that uses time (``"one-euro"``); None means now (the monotonic clock).
+        """
+        targets = self.preprocessor.process(keypoints, t)
         if targets is None:
             return False
         if not self.track_palm:
@@ -166,7 +183,7 @@ class Retargeter:
         data = self._data
         for k in iterator:
             while next_reading < len(delivered_t) and delivered_t[next_reading] <= times[k] + 1e-9:
-                self.update(delivered[next_reading])
+                self.update(delivered[next_reading], float(delivered_t[next_reading]))
                 next_reading += 1
             if self.targets is not None:
                 started = time.perf_counter()
