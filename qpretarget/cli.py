@@ -33,17 +33,37 @@ def _add_run_options(parser: argparse.ArgumentParser, model_default: str) -> Non
                         help="QP iterations per control step (qp-* and mink-ik; default 1)")
     parser.add_argument("--coupling", choices=["hard", "soft"], default=None,
                         help="J1/J2 coupling from the model's fixed tendons (qp-* controllers)")
+    parser.add_argument("--filter", choices=["lowpass", "one-euro"], default="lowpass",
+                        help="keypoint filter: the paper's low-pass (eq. 2, --alpha) or the "
+                        "1-euro filter (less lag, set for the HPE rate by one_euro_params)")
+    parser.add_argument("--min-cutoff", type=float, default=None,
+                        help="1-euro rest cutoff [Hz] (default: from the HPE rate)")
+    parser.add_argument("--beta", type=float, default=None,
+                        help="1-euro speed coefficient [Hz s/m]")
 
 
 def _run(args: argparse.Namespace, hpe_t, keypoints, progress: bool | None):
+    import numpy as np
+
     from .metrics import summarize
     from .retarget import Retargeter
 
     params = {key: value for key, value in (("solver", args.solver),
                                             ("iterations", args.iterations),
                                             ("coupling", args.coupling)) if value is not None}
+    filter_params = None
+    if args.filter == "one-euro":
+        from .evaluation import one_euro_params
+
+        rate = args.hpe_rate or (1.0 / float(np.median(np.diff(hpe_t))) if len(hpe_t) > 1
+                                 else 30.0)
+        filter_params = one_euro_params(rate, alpha=args.alpha)
+        for key, value in (("min_cutoff", args.min_cutoff), ("beta", args.beta)):
+            if value is not None:
+                filter_params[key] = value
     retargeter = Retargeter(args.model, controller=args.controller, alpha=args.alpha,
                             control_rate=args.control_rate, keypoint_map=args.keypoint_map,
+                            keypoint_filter=args.filter, filter_params=filter_params,
                             **params)
     started = time.perf_counter()
     result = retargeter.run(hpe_t, keypoints, hpe_rate=args.hpe_rate, progress=progress)

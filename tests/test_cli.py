@@ -84,3 +84,18 @@ def test_module_entry_point_runs():
     completed = subprocess.run([sys.executable, "-m", "qpretarget", "--version"],
                                capture_output=True, text=True, check=True)
     assert completed.stdout.startswith("qpretarget ")
+
+
+def test_retarget_with_the_one_euro_filter(tmp_path):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=30.0, noise_std=0.002)
+    source = write_keypoints(tmp_path / "input.npz", KeypointSequence(hpe_t, frames))
+    out = tmp_path / "out.npz"
+    assert main(["retarget", str(source), "-o", str(out), "--controller", "qp-weighted",
+                 "--filter", "one-euro", "--hpe-rate", "5", "--beta", "7", "--quiet"]) == 0
+    with np.load(out) as data:
+        settings = json.loads(str(data["settings"]))
+    assert settings["keypoint_filter"] == "OneEuroFilter"
+    assert settings["filter_params"]["beta"] == 7.0
+    # Set for 5 Hz: 0.3 of the cutoff that matches eq. 2's alpha 0.2 at that rate.
+    assert settings["filter_params"]["min_cutoff"] == pytest.approx(0.3 * 0.2 / 0.8 / (
+        2 * np.pi * 0.2))
