@@ -191,3 +191,19 @@ class NoCoupledJoints(QPRetargetError):
 
 class NoCollisionPairs(QPRetargetError):
     """A collision limit was built from geom pairs that can never collide."""
+
+
+class PeerNotInstalled(QPRetargetError, ImportError):
+    """A peer retargeting library (e.g. dex-retargeting) is not importable (also ImportError).
+
+    The message carries the pip command that installs it.
+    """
+
+    def __init__(self, peer: str, reason: str, pip_command: str):
+        self.peer = peer
+        self.pip_command = pip_command
+        super().__init__(f"{peer} is not available ({reason}). Install it with `{pip_command}`.")
+
+
+class PeerAssetsNotFound(QPRetargetError, FileNotFoundError):
+    """A peer's robot description (e.g. the dex-urdf Shadow Hand URDF) cannot be found."""
