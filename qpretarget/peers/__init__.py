@@ -6,8 +6,24 @@ Example:
     ('position', 'vector')
 """
 
-from .dex_retargeting import DEX_RETARGETING_METHODS as DEX_RETARGETING_METHODS
-from .dex_retargeting import PeerRun as PeerRun
-from .dex_retargeting import dex_retargeting_available as dex_retargeting_available
-from .dex_retargeting import joint_smoothness as joint_smoothness
-from .dex_retargeting import run_dex_retargeting as run_dex_retargeting
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "DEX_RETARGETING_METHODS",
+    "PeerRun",
+    "dex_retargeting_available",
+    "joint_smoothness",
+    "run_dex_retargeting",
+]
+
+
+def __getattr__(name: str) -> Any:
+    # Lazy (PEP 562), so that `python -m qpretarget.peers.dex_retargeting` does not find
+    # its own module imported already by the package (runpy warns about that).
+    if name in __all__:
+        from . import dex_retargeting
+
+        return getattr(dex_retargeting, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

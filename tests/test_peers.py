@@ -1,0 +1,161 @@
+"""The dex-retargeting peer adapter: frames, joint mapping, and measured runs on real data.
+
+Tests marked ``needs_dex`` skip when dex-retargeting (with torch, six) does not import, and
+those that read ``../shared`` skip when it is absent; the rest run everywhere.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+
+import numpy as np
+import pytest
+
+from qpretarget.exceptions import InvalidParameter, PeerNotInstalled
+from qpretarget.peers import (
+    DEX_RETARGETING_METHODS,
+    dex_retargeting_available,
+    joint_smoothness,
+    run_dex_retargeting,
+)
+from qpretarget.peers import dex_retargeting as dex
+
+DEX_MISSING = dex_retargeting_available()
+needs_dex = pytest.mark.skipif(
+    DEX_MISSING is not None,
+    reason=f"dex-retargeting is not installed: {DEX_MISSING} (or `pip install -e .[peers]`)")
+
+#: Frames of the real stream the measured tests use (of 621), to stay fast.
+FRAMES = 100
+
+
+# --- without dex-retargeting --------------------------------------------------------------
+
+def test_joint_smoothness_is_the_mean_absolute_second_difference():
+    q = np.array([[0.0, 0.0], [1.0, 0.1], [0.0, 0.2], [1.0, 0.3]])
+    # Column 0 zig-zags (|second difference| 2 each), column 1 moves at constant speed (0).
+    assert joint_smoothness(q) == pytest.approx(1.0)
+    assert joint_smoothness(q, joints=[0]) == pytest.approx(2.0)
+    assert joint_smoothness(q, joints=[1]) == pytest.approx(0.0, abs=1e-12)
+    assert np.isnan(joint_smoothness(q[:2]))
+
+
+def test_joint_smoothness_rejects_bad_input():
+    with pytest.raises(InvalidParameter):
+        joint_smoothness(np.zeros(5))
+    with pytest.raises(InvalidParameter):
+        joint_smoothness(np.array([[0.0], [np.nan], [0.0]]))
+
+
+def test_map_joint_names_strips_our_prefix_and_drops_dummies():
+    ours = ["rh_WRJ2", "rh_FFJ4", "rh_FFJ3"]
+    mapping = dex.map_joint_names(["dummy_x_translation_joint", "FFJ3", "WRJ2"], ours)
+    assert mapping == {"FFJ3": 2, "WRJ2": 0}
+
+
+def test_available_names_pip_when_the_import_fails(monkeypatch):
+    # None in sys.modules makes `import` raise ImportError, as if the package were absent.
+    monkeypatch.setitem(sys.modules, "dex_retargeting.retargeting_config", None)
+    reason = dex_retargeting_available()
+    assert isinstance(reason, str) and "pip install" in reason
+    assert "dex-retargeting==0.5.0" in reason and "\n" not in reason
+
+
+def test_run_raises_peer_not_installed_with_the_pip_command(monkeypatch, load_robot):
+    monkeypatch.setitem(sys.modules, "dex_retargeting.retargeting_config", None)
+    robot = load_robot("shadow_hand")
+    with pytest.raises(PeerNotInstalled, match="pip install"):
+        run_dex_retargeting("position", robot, robot.hand_frame_keypoints()[None])
+
+
+def test_run_rejects_bad_targets_and_methods(load_robot):
+    robot = load_robot("shadow_hand")
+    with pytest.raises(InvalidParameter):
+        run_dex_retargeting("position", robot, np.zeros((3, 20, 3)))
+    with pytest.raises(InvalidParameter):
+        run_dex_retargeting("position", robot, np.full((1, 21, 3), np.nan))
+    with pytest.raises(InvalidParameter, match="vector"):
+        run_dex_retargeting("dexpilot", robot, robot.hand_frame_keypoints()[None])
+
+
+# --- with dex-retargeting and ../shared ---------------------------------------------------
+
+@functools.cache
+def _stream(model_path: str, landmarks_path: str, alpha: float):
+    from qpretarget.io import read_keypoints
+    from qpretarget.models import load_model
+
+    robot = load_model(model_path)
+    keypoints = read_keypoints(landmarks_path).keypoints
+    return robot, dex.record_hand_points(robot, keypoints, alpha)
+
+
+@pytest.fixture
+def stream(menagerie_shadow_path, landmarks_path):
+    """Our model and our targets (alpha 0.2) on the real landmarks, computed once."""
+    return _stream(str(menagerie_shadow_path), str(landmarks_path), 0.2)
+
+
+@functools.cache
+def _run(stream_key: tuple[str, str], method: str):
+    robot, hand_points = _stream(*stream_key, 0.2)
+    return run_dex_retargeting(method, robot, hand_points[:FRAMES], warmup=3)
+
+
+@needs_dex
+def test_palm_frames_coincide_at_random_configurations(stream):
+    robot, _ = stream
+    # Measured 0.10 mm (21 points x 20 random configurations, identity transform).
+    residual = dex.frame_residual_mm(robot, samples=20)
+    assert residual < 0.5
+
+
+@needs_dex
+def test_dex_targets_are_our_targets_in_its_frame(stream):
+    # dex's own error on its own target links equals our error on the same keypoints:
+    # the transform into the URDF root and the joint mapping lose nothing.
+    robot, hand_points = stream
+    hand = dex._DexHand("position", robot, None, None)
+    links = [hand.pin.get_link_index(n) for n in hand.retargeting.optimizer.body_names]
+    for points in hand_points[:10]:
+        ref = hand.ref_value(points)
+        dex_q = hand.retargeting.retarget(ref, hand.fixed_qpos)
+        hand.pin.compute_forward_kinematics(dex_q)
+        dex_err = [np.linalg.norm(hand.pin.get_link_pose(i)[:3, 3] - r) for i, r in
+                   zip(links, ref, strict=True)]
+        ours = robot.hand_frame_keypoints(hand.to_our_q(dex_q))[hand.human_indices]
+        our_err = np.linalg.norm(ours - points[hand.human_indices], axis=1)
+        np.testing.assert_allclose(our_err, dex_err, atol=0.5e-3)
+
+
+@needs_dex
+@pytest.mark.parametrize("method", DEX_RETARGETING_METHODS)
+def test_run_on_real_landmarks(stream, menagerie_shadow_path, landmarks_path, method):
+    robot, _ = stream
+    run = _run((str(menagerie_shadow_path), str(landmarks_path)), method)
+    assert run.method == f"dex-{method}"
+    assert run.q.shape == (FRAMES, robot.nq) and np.all(np.isfinite(run.q))
+    # Wrist joints are held at our initial configuration (palm-frame targets).
+    np.testing.assert_array_equal(run.q[:, robot.arm_qpos], robot.initial_q()[robot.arm_qpos]
+                                  [None].repeat(FRAMES, 0))
+    assert np.all(np.isnan(run.frame_time_s[:3])) and np.all(run.frame_time_s[3:] > 0)
+    assert np.all(np.isfinite(run.tip_error_mm)) and np.all(np.isfinite(run.points_error_mm))
+    # Measured on these 100 frames: mean tip error 5.4 mm (position), 3.7 mm (vector).
+    assert run.tip_error_mm.mean() < 10.0
+    assert run.points_error_mm.mean() < 10.0
+    # dex widens its bounds by 1e-3 rad (set_joint_limit's epsilon): excesses stay within.
+    assert run.max_violation_rad <= 1e-3 + 1e-6
+    assert run.max_urdf_violation_rad <= 1e-3 + 1e-6
+    assert 0.0 < run.smoothness < 0.05
+    assert run.settings["changed"]["scaling_factor"] == 1.0
+    assert run.settings["changed"]["add_dummy_free_joint"] is False
+    assert run.settings["dex_joints_not_in_our_model"] == []
+
+
+@needs_dex
+def test_main_prints_a_table(stream, menagerie_shadow_path, landmarks_path, capsys):
+    assert dex.main([str(menagerie_shadow_path), str(landmarks_path), "--frames", "10",
+                     "--method", "position"]) == 0
+    out = capsys.readouterr().out
+    assert "dex-position" in out and "frame residual" in out
