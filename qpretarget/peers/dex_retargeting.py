@@ -578,6 +578,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{len(hand_points)} target frames (alpha {args.alpha}), warm-up {args.warmup}; "
           f"model {Path(args.model).name}, hand frame {robot.hand_body!r}")
     print("versions: " + ", ".join(f"{k} {v}" for k, v in _versions().items()))
+    # Frame times depend on what else runs: print the load so a slow table can be read.
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    print(f"cpus {os.cpu_count()}, load average {load} (1, 5, 15 min)")
     print(f"frame residual, our palm frame vs URDF palm link (21 points, 20 random q): "
           f"{frame_residual_mm(robot):.3f} mm")
     runs = [run_dex_retargeting(m, robot, hand_points, args.warmup)
