@@ -27,14 +27,14 @@ import json
 import platform
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .control import make_controller
+from .control import Controller, make_controller
 from .control.qp import QPController, solve_mink_step
 from .control.solvers import installed_solvers
 from .keypoints import DIP_INDICES, FINGERS, TIP_INDICES
@@ -72,6 +72,79 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             continue
     return found
+
+
+def find_shared() -> Path | None:
+    """The read-only ``shared`` folder: $QPRETARGET_SHARED, else ``../shared``, else ``shared``.
+
+    Only a folder holding the real Shadow Hand (``models/shadow_hand/right_hand.xml``)
+    counts. Relative candidates are relative to the current directory.
+
+    Example:
+        >>> found = find_shared()
+        >>> found is None or (found / "models/shadow_hand/right_hand.xml").is_file()
+        True
+    """
+    import os
+
+    for root in (os.environ.get("QPRETARGET_SHARED"), "../shared", "shared"):
+        if root and (Path(root) / "models/shadow_hand/right_hand.xml").is_file():
+            return Path(root)
+    return None
+
+
+def block_schedule(names: Sequence[str], count: int,
+                   block: int) -> Iterator[tuple[str, range]]:
+    """The order in which benchmarks run: blocks of ``block`` items per name, names in turn.
+
+    Each name runs as it would in a loop of its own (warm caches) for a block, then the next
+    name runs the same block, so slow drifts of the machine's speed hit every name alike.
+
+    Example:
+        >>> [(name, list(items)) for name, items in block_schedule(["a", "b"], 3, 2)]
+        [('a', [0, 1]), ('b', [0, 1]), ('a', [2]), ('b', [2])]
+    """
+    for start in range(0, count, block):
+        for name in names:
+            yield name, range(start, min(start + block, count))
+
+
+def timed_step(controller: Controller, q: np.ndarray, targets: Targets,
+               dt: float) -> tuple[np.ndarray, float]:
+    """One control step with the garbage collector paused; the new q and its wall time [s].
+
+    Example:
+        >>> robot = load_model("shadow_hand")
+        >>> controller = make_controller("clik-single", robot)
+        >>> q, seconds = timed_step(controller, robot.initial_q(),
+        ...                         Targets(robot.hand_frame_keypoints()), 0.01)
+        >>> q.shape, seconds > 0
+        ((24,), True)
+    """
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        started = time.perf_counter()
+        q = controller.step(q, targets, dt)
+        elapsed = time.perf_counter() - started
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    return q, elapsed
+
+
+def markdown_table(header: Sequence[str], lines: Iterable[Sequence[str]]) -> str:
+    """A markdown table of already formatted cells.
+
+    Example:
+        >>> print(markdown_table(["a", "b"], [["1", "2"]]))
+        | a | b |
+        |---|---|
+        | 1 | 2 |
+    """
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(cells) + " |" for cells in lines]
+    return "\n".join(out)
 
 
 def smooth_joint_trajectory(robot: RobotModel, steps: int, dt: float, seed: int = 0,
@@ -148,30 +221,19 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
             violations = dict.fromkeys(controllers, 0)
             q_log = {name: np.zeros((steps, robot.nq)) for name in controllers}
             worst_difference = 0.0
-            gc_was_enabled = gc.isenabled()
-            try:
-                # Blocks of steps per controller, in turn: each controller runs as it would
-                # in a loop of its own (warm caches), while slow drifts of the machine's
-                # speed still hit every controller alike.
-                for start in range(0, len(stream), block):
-                    for name, controller in built.items():
-                        for k in range(start, min(start + block, len(stream))):
-                            targets = stream[k]
-                            gc.disable()
-                            started = time.perf_counter()
-                            q[name] = controller.step(q[name], targets, dt)
-                            elapsed = time.perf_counter() - started
-                            if gc_was_enabled:
-                                gc.enable()
-                            if k >= warmup:
-                                # The first steps of a block pay for the switch from the
-                                # other controllers (cold caches), not for this one.
-                                cold = k - start < BLOCK_COLD_STEPS
-                                times[name][k - warmup] = np.nan if cold else elapsed
-                                q_log[name][k - warmup] = q[name]
-            finally:
-                if gc_was_enabled:
-                    gc.enable()
+            # Blocks of steps per controller, in turn: each controller runs as it would in a
+            # loop of its own (warm caches), while slow drifts of the machine's speed still
+            # hit every controller alike.
+            for name, block_steps in block_schedule(list(built), len(stream), block):
+                controller = built[name]
+                for k in block_steps:
+                    q[name], elapsed = timed_step(controller, q[name], stream[k], dt)
+                    if k >= warmup:
+                        # The first steps of a block pay for the switch from the other
+                        # controllers (cold caches), not for this one.
+                        cold = k - block_steps.start < BLOCK_COLD_STEPS
+                        times[name][k - warmup] = np.nan if cold else elapsed
+                        q_log[name][k - warmup] = q[name]
             # Errors and the comparison with mink, after timing, from the logged motion.
             for name in controllers:
                 violations[name] = int(np.count_nonzero((q_log[name] < robot.lower)
@@ -238,10 +300,10 @@ def _solution_difference(controller: QPController, q: np.ndarray, targets: Targe
 
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """The benchmark rows as a markdown table."""
-    header = ("| model | controller | solver | median us | p90 us | p99 us | mink median us | "
-              "ratio (median) | ratio (p99) | iterations | tip err mm | 10-pt err mm | "
-              "violations | notes |")
-    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    header = ["model", "controller", "solver", "median us", "p90 us", "p99 us",
+              "mink median us", "ratio (median)", "ratio (p99)", "iterations", "tip err mm",
+              "10-pt err mm", "violations", "notes"]
+    lines = []
     for row in rows:
         notes = []
         if "same_solution_rel" in row:
@@ -252,18 +314,18 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
             notes.append(f"{row['failed_solves']} failed")
         if row["projected_solves"]:
             notes.append(f"{row['projected_solves']} projected")
-        lines.append(
-            f"| {Path(row['model']).stem if row['model'].endswith('.xml') else row['model']} "
-            f"| {row['controller']} | {row['solver']} | {row['median_us']:.0f} | "
-            f"{row['p90_us']:.0f} | {row['p99_us']:.0f} | {row['mink_median_us']:.0f} | "
-            f"{row['ratio']:.3f} | {row['p99_ratio']:.3f} | {row['iterations']:.1f} | "
-            f"{row['tip_error_mm']:.4f} | {row['points_error_mm']:.4f} | {row['violations']} | "
-            f"{'; '.join(notes)} |")
-    return "\n".join(lines)
+        lines.append([
+            Path(row["model"]).stem if row["model"].endswith(".xml") else row["model"],
+            row["controller"], row["solver"], f"{row['median_us']:.0f}",
+            f"{row['p90_us']:.0f}", f"{row['p99_us']:.0f}", f"{row['mink_median_us']:.0f}",
+            f"{row['ratio']:.3f}", f"{row['p99_ratio']:.3f}", f"{row['iterations']:.1f}",
+            f"{row['tip_error_mm']:.4f}", f"{row['points_error_mm']:.4f}",
+            str(row["violations"]), "; ".join(notes)])
+    return markdown_table(header, lines)
 
 
-def write_json(rows: list[dict[str, Any]], path: str | Path) -> Path:
-    """Write the rows as a JSON list."""
+def write_json(rows: list[dict[str, Any]] | dict[str, Any], path: str | Path) -> Path:
+    """Write the rows as a JSON list (or a whole report as a JSON object)."""
     path = Path(path)
     path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return path

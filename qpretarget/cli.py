@@ -116,16 +116,11 @@ def _bench_step(args: argparse.Namespace) -> int:
 
 def _default_bench_models() -> list[str]:
     """The built-in hand-arm, and the real Shadow Hand when ../shared is beside us."""
-    import os
+    from .bench import find_shared
 
-    models = ["shadow_ur10"]
-    for root in (os.environ.get("QPRETARGET_SHARED"), "../shared", "shared"):
-        if root and (Path(root) / "models/shadow_hand/right_hand.xml").is_file():
-            models.insert(0, str(Path(root) / "models/shadow_hand/right_hand.xml"))
-            break
-    else:
-        models.insert(0, "shadow_hand")
-    return models
+    shared = find_shared()
+    hand = str(shared / "models/shadow_hand/right_hand.xml") if shared else "shadow_hand"
+    return [hand, "shadow_ur10"]
 
 
 def _models(args: argparse.Namespace) -> int:
