@@ -66,7 +66,9 @@ def cpu_name() -> str:
 def versions() -> dict[str, str]:
     """Versions of the library and of the packages whose speed is measured."""
     found = {}
-    for name in ("qpretarget", "mujoco", "mink", "qpsolvers", "numpy", *BENCH_SOLVERS):
+    # ProxQP ships in the proxsuite package.
+    for name in ("qpretarget", "mujoco", "mink", "qpsolvers", "numpy", *BENCH_SOLVERS,
+                 "proxsuite"):
         try:
             found[name] = metadata.version(name)
         except metadata.PackageNotFoundError:

@@ -78,6 +78,24 @@ def joint_limit_violations(q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                                 float(max(excess.max(initial=0.0), 0.0)))
 
 
+def joint_smoothness(q: np.ndarray) -> float:
+    """Mean second difference of a joint trajectory: mean over k, j of |q[k+1, j] − 2 q[k, j]
+    + q[k−1, j]| [rad per frame²], for ``q`` (K, nq) sampled once per frame.
+
+    Zero for joints moving at constant speed; jerky commands make it large. NaN for fewer
+    than three frames.
+
+    Example:
+        >>> import numpy as np
+        >>> joint_smoothness(np.array([[0.0, 1.0], [1.0, 1.0], [4.0, 1.0]]))
+        1.0
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[0] < 3:
+        return float("nan")
+    return float(np.mean(np.abs(q[2:] - 2.0 * q[1:-1] + q[:-2])))
+
+
 def estimate_lag(t: np.ndarray, reference: np.ndarray, response: np.ndarray,
                  max_lag: float = 3.0) -> float:
     """Delay [s] that best aligns ``response`` with ``reference`` (both (K, ...) on ``t``).
