@@ -1,4 +1,4 @@
-"""The ``qpretarget`` command: demo, retarget, models, controllers."""
+"""The ``qpretarget`` command: demo, retarget, bench, models, controllers."""
 
 from __future__ import annotations
 
@@ -114,6 +114,60 @@ def _bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_stream(args: argparse.Namespace) -> int:
+    from .bench import write_json
+    from .bench_stream import (
+        QUICK_FRAMES,
+        bench_stream,
+        format_report,
+        record_stream,
+        write_outputs,
+    )
+
+    started = time.perf_counter()
+    frames = args.frames or (QUICK_FRAMES if args.quick else None)
+    stream = record_stream(args.model, frames=frames)
+    report = bench_stream(stream, controllers=args.controller, solvers=args.solver,
+                          iterations=args.iterations, peers=not args.no_peers)
+    if args.no_peers:
+        report.notes.append("peers skipped: --no-peers")
+    report.wall_s = time.perf_counter() - started
+    text = format_report(report)
+    print(text, end="")
+    if args.json:
+        print(f"wrote {write_json(report.as_dict(), args.json)}")
+    if args.out:
+        written = write_outputs(report, args.out)
+        print("wrote " + ", ".join(str(path) for path in written))
+    print(f"wall time {time.perf_counter() - started:.1f} s (recording the stream, "
+          f"{len(report.rows)} rows, peers and writing)")
+    return 0
+
+
+def _add_stream_options(parser: argparse.ArgumentParser) -> None:
+    from .bench_stream import DEFAULT_ITERATIONS, QUICK_FRAMES
+
+    parser.add_argument("--model", default=None,
+                        help="built-in model name or MJCF path (default: the real Shadow Hand "
+                        "of ../shared, else shadow_hand on a synthetic stream); with an arm "
+                        "(shadow_ur10) the palm targets drive it")
+    parser.add_argument("--solver", action="append", default=None,
+                        help="QP solver (repeatable; default: the installed ones of daqp, "
+                        "osqp, proxqp, quadprog)")
+    parser.add_argument("--controller", action="append", default=None,
+                        help="controller (repeatable; default: every registered one)")
+    parser.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+                        help="control steps per HPE frame (dt = 1 / (rate * iterations))")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="use only the first N frames of the stream")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"the first {QUICK_FRAMES} frames (for CI)")
+    parser.add_argument("--no-peers", action="store_true", help="do not run the peers")
+    parser.add_argument("--json", default=None, help="write the report as JSON")
+    parser.add_argument("--out", default=None,
+                        help="folder for bench.md, bench.json and bench.png")
+
+
 def _default_bench_models() -> list[str]:
     """The built-in hand-arm, and the real Shadow Hand when ../shared is beside us."""
     from .bench import find_shared
@@ -172,8 +226,17 @@ def build_parser() -> argparse.ArgumentParser:
     retarget.add_argument("--quiet", action="store_true", help="no progress bar")
     retarget.set_defaults(func=_retarget)
 
-    bench = sub.add_parser("bench", help="benchmarks (median and tails, ratios to mink)")
-    bench_sub = bench.add_subparsers(dest="bench_command", required=True)
+    bench = sub.add_parser(
+        "bench", help="benchmarks (median and tails, ratios to mink); without a subcommand: "
+        "the stream benchmark")
+    _add_stream_options(bench)
+    bench.set_defaults(func=_bench_stream)
+    bench_sub = bench.add_subparsers(dest="bench_command", required=False)
+    stream = bench_sub.add_parser(
+        "stream", help="every controller x solver on one recorded target stream, with peers "
+        "(the default of `qpretarget bench`)")
+    _add_stream_options(stream)
+    stream.set_defaults(func=_bench_stream)
     step = bench_sub.add_parser("step", help="time one control step per model, controller "
                                 "and solver against mink.solve_ik")
     step.add_argument("--model", action="append", default=None,
