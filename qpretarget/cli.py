@@ -125,7 +125,8 @@ def _bench_stream(args: argparse.Namespace) -> int:
     )
 
     started = time.perf_counter()
-    frames = args.frames or (QUICK_FRAMES if args.quick else None)
+    # --frames wins over --quick; 0 is a bad value, not "unset".
+    frames = args.frames if args.frames is not None else (QUICK_FRAMES if args.quick else None)
     stream = record_stream(args.model, frames=frames)
     report = bench_stream(stream, controllers=args.controller, solvers=args.solver,
                           iterations=args.iterations, peers=not args.no_peers)

@@ -225,3 +225,5 @@ def test_bench_stream_subcommand_quick(tmp_path, capsys):
 def test_bench_command_reports_bad_names(capsys):
     assert main(["bench", "--frames", "2", "--controller", "nope"]) == 2
     assert "clik-single" in capsys.readouterr().err
+    assert main(["bench", "--frames", "0"]) == 2
+    assert "frames must be >= 1" in capsys.readouterr().err
