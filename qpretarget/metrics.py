@@ -17,10 +17,12 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .exceptions import InvalidParameter
 from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_INDICES
 from .results import RetargetResult
 
@@ -76,6 +78,43 @@ def joint_limit_violations(q: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     outside = excess > tolerance
     return JointLimitViolations(int(outside.sum()), int(outside.any(axis=1).sum()),
                                 float(max(excess.max(initial=0.0), 0.0)))
+
+
+def joint_smoothness(q: np.ndarray, joints: Sequence[int] | np.ndarray | None = None) -> float:
+    """Mean absolute second difference of a joint trajectory [rad per frame²].
+
+    ``mean over frames k = 1..N-2 and the chosen joints of |q[k+1] - 2 q[k] + q[k-1]|``,
+    for ``q`` sampled once per frame. It needs only the logged configurations (no times),
+    so our controllers' ``q`` and a peer's are measured the same way on the same frames.
+    Zero for joints moving at constant speed; jerky commands make it large.
+
+    Args:
+        q: Configurations, shape (N, nq).
+        joints: Columns to measure (e.g. the finger joints); None for all.
+
+    Returns:
+        The mean, or NaN when there are fewer than 3 frames.
+
+    Raises:
+        InvalidParameter: ``q`` is not 2-D or holds NaN or infinity.
+
+    Example:
+        >>> import numpy as np
+        >>> joint_smoothness(np.array([[0.0, 1.0], [1.0, 1.0], [4.0, 1.0]]))
+        1.0
+        >>> joint_smoothness(np.array([[0.0, 1.0], [1.0, 1.0], [4.0, 1.0]]), joints=[1])
+        0.0
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2:
+        raise InvalidParameter(f"q must be (N, nq), got shape {q.shape}.")
+    if joints is not None:
+        q = q[:, np.asarray(joints, dtype=int)]
+    if not np.all(np.isfinite(q)):
+        raise InvalidParameter("q holds NaN or infinity; smoothness needs finite values.")
+    if q.shape[0] < 3 or q.shape[1] == 0:
+        return float("nan")
+    return float(np.abs(np.diff(q, n=2, axis=0)).mean())
 
 
 def estimate_lag(t: np.ndarray, reference: np.ndarray, response: np.ndarray,

@@ -285,6 +285,16 @@ class RobotModel:
         return int(self.model.nq)
 
     @property
+    def finger_joint_columns(self) -> np.ndarray:
+        """The qpos indices of every finger joint, sorted (not the wrist, not the arm).
+
+        Example:
+            >>> len(load_model("shadow_hand").finger_joint_columns)
+            22
+        """
+        return np.sort(np.concatenate([self.finger_qpos[f] for f in FINGERS]))
+
+    @property
     def has_arm(self) -> bool:
         """True when joints beyond the two wrist joints move the palm (an arm)."""
         return len(self.arm_qpos) > 2

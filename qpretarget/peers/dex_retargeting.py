@@ -52,7 +52,7 @@ import numpy as np
 
 from ..exceptions import InvalidParameter, PeerAssetsNotFound, PeerNotInstalled
 from ..keypoints import DIP_INDICES, FINGERS, NUM_KEYPOINTS, TIP_INDICES
-from ..metrics import joint_limit_violations
+from ..metrics import joint_limit_violations, joint_smoothness
 
 if TYPE_CHECKING:
     from ..models import RobotModel
@@ -174,42 +174,6 @@ def map_joint_names(dex_names: Sequence[str], our_names: Sequence[str]) -> dict[
     return mapping
 
 
-def joint_smoothness(q: np.ndarray, joints: Sequence[int] | np.ndarray | None = None) -> float:
-    """Mean absolute second difference of a joint trajectory [rad per frame^2].
-
-    ``mean over frames t = 1..N-2 and the chosen joints of |q[t+1] - 2 q[t] + q[t-1]|``.
-    It needs only the logged configurations (no times), so our controllers' ``q`` and a
-    peer's are measured the same way on the same frame sequence. Lower is smoother.
-
-    Args:
-        q: Configurations, shape (N, nq).
-        joints: Columns to measure (e.g. the finger joints); None for all.
-
-    Returns:
-        The mean, or NaN when there are fewer than 3 frames.
-
-    Raises:
-        InvalidParameter: ``q`` is not 2-D or holds NaN or infinity.
-
-    Example:
-        >>> import numpy as np
-        >>> joint_smoothness(np.array([[0.0], [1.0], [0.0], [1.0]]))
-        2.0
-        >>> joint_smoothness(np.linspace(0, 1, 5)[:, None])  # a constant speed is smooth
-        0.0
-    """
-    q = np.asarray(q, dtype=float)
-    if q.ndim != 2:
-        raise InvalidParameter(f"q must be (N, nq), got shape {q.shape}.")
-    if joints is not None:
-        q = q[:, np.asarray(joints, dtype=int)]
-    if not np.all(np.isfinite(q)):
-        raise InvalidParameter("q holds NaN or infinity; smoothness needs finite values.")
-    if q.shape[0] < 3 or q.shape[1] == 0:
-        return float("nan")
-    return float(np.abs(np.diff(q, n=2, axis=0)).mean())
-
-
 @dataclass
 class PeerRun:
     """One peer run on a recorded target stream, measured with our model.
@@ -296,7 +260,7 @@ class _DexHand:
 
         # Which dex joints to optimise: those that map onto our finger joints. The URDF's
         # joint names are needed before the build, so read them from a plain build first.
-        finger_cols = set(np.concatenate([robot.finger_qpos[f] for f in FINGERS]).tolist())
+        finger_cols = set(robot.finger_joint_columns.tolist())
         changes: dict[str, Any] = {"add_dummy_free_joint": False, "low_pass_alpha": 1.0,
                                    "scaling_factor": 1.0}
         previous = RetargetingConfig._DEFAULT_URDF_DIR
@@ -464,7 +428,7 @@ def run_dex_retargeting(method: str, robot: RobotModel, hand_points: np.ndarray,
     ours = joint_limit_violations(q, robot.lower, robot.upper, tolerance=0.0)
     limits = hand.pin.joint_limits
     urdf = joint_limit_violations(dex_q, limits[:, 0], limits[:, 1], tolerance=0.0)
-    finger_cols = np.sort(np.concatenate([robot.finger_qpos[f] for f in FINGERS]))
+    finger_cols = robot.finger_joint_columns
     unmapped = [n for n in hand.dex_names if n not in hand.to_ours]
     settings = {
         "config": f"dex_retargeting/configs/{DEX_CONFIGS[method]}",
