@@ -11,7 +11,8 @@ synthetic HPE stream made by :mod:`qpretarget.synth`, or on real landmarks):
   (alpha 0.2, 5 Hz), including ``qp-weighted`` with the DIP tasks left out (tip-only control)
   so that ``qp-hierarchy`` can be compared with it.
 - **Lag and jitter** per filter and HPE rate: an open hand that is still (jitter: the
-  spread of the robot's fingertips about their mean, caused by the HPE noise alone), then
+  spread of the robot's fingertips about a line fitted through time, caused by the HPE
+  noise alone), then
   flexes four fingers in one step (lag: the time from the step to the robot's fingertips
   covering half of it). The paper's low-pass filter at every alpha, beside the 1-euro filter.
 - **Real landmarks**: Table I and II's runs on a recorded video's landmarks.
@@ -370,8 +371,9 @@ def step_metrics(result: RetargetResult, reference: np.ndarray, step_time: float
     The fingertips of the four moving fingers, in the palm frame: their progress is the
     projection of their displacement since the step onto the reference's displacement,
     over its length; the lag is the time from the step until the mean progress reaches
-    one half. The jitter is the root mean square distance of every fingertip from its
-    mean position while the hand is still (from ``settle_from`` to the step), caused by
+    one half. The jitter is the root mean square distance of every fingertip from a
+    straight line fitted through its positions over time while the hand is still (from
+    ``settle_from`` to the step; the line takes out slow convergence), caused by
     the HPE noise through the filter and the controller; ``jitter_speed_mm_s`` is the root
     mean square fingertip speed over the same window, a second view of the same noise
     that needs a shorter window to settle.
@@ -388,7 +390,13 @@ def step_metrics(result: RetargetResult, reference: np.ndarray, step_time: float
     after = np.nonzero((result.t >= step_time) & (mean_progress >= 0.5))[0]
     lag = float(result.t[after[0]] - step_time) if after.size else float("nan")
     all_tips = _hand_frame(result.robot_points[:, TIPS], palm)[before]
-    spread = all_tips - all_tips.mean(axis=0)
+    # A straight line through time is taken out first: a slow creep toward the targets
+    # while the hand is still is convergence, not jitter.
+    t_still = result.t[before] - result.t[before].mean()
+    basis = np.stack([np.ones_like(t_still), t_still], axis=1)
+    flat = all_tips.reshape(len(t_still), -1)
+    trend = basis @ np.linalg.lstsq(basis, flat, rcond=None)[0]
+    spread = (flat - trend).reshape(all_tips.shape)
     jitter = float(np.sqrt(np.mean(np.sum(spread * spread, axis=-1))) * 1e3)
     speed = np.linalg.norm(np.diff(all_tips, axis=0), axis=-1) / np.diff(result.t[before])[:, None]
     return {"lag_s": lag, "jitter_mm": jitter, "jitter_speed_mm_s": float(
@@ -745,17 +753,17 @@ def format_table_one(rows: list[dict[str, Any]], paper: bool = True,
 
 def format_table_two(rows: list[dict[str, Any]], paper: bool = True) -> str:
     """Table II as markdown: all-joint, fingertip and DIP errors per method."""
-    header = ("| method | all joints mm | fingertips mm | DIPs mm | vs targets: all / tips mm "
-              "| violations | clamped steps | failed solves |" + (" paper: all mm / tips (unit?) |"
-                                                  if paper else ""))
+    header = ("| method | all joints mm | fingertips mm | DIPs mm | vs targets: all / tips / "
+              "DIPs mm | violations | clamped steps | failed solves |"
+              + (" paper: all mm / tips (unit?) |" if paper else ""))
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for row in rows:
         theirs = PAPER_TABLE_II.get(row["method"]) if paper else None
         lines.append(
             f"| {row['method']} | {_number(row['all_joints_mm'])} | "
             f"{_number(row['fingertips_mm'])} | {_number(row['dips_mm'])} | "
-            f"{_number(row['target_all_joints_mm'])} / {_number(row['target_fingertips_mm'])} "
-            f"| {row['violations']} | {row['clamped_steps']} | "
+            f"{_number(row['target_all_joints_mm'])} / {_number(row['target_fingertips_mm'])} / "
+            f"{_number(row['target_dips_mm'])} | {row['violations']} | {row['clamped_steps']} | "
             f"{'–' if row['failed_solves'] is None else row['failed_solves']} |"
             + ((f" {theirs[0]:.2f} / {theirs[1]:.4f} |" if theirs else " – |") if paper else ""))
     return "\n".join(lines)
@@ -772,6 +780,29 @@ def format_lag_table(rows: list[dict[str, Any]]) -> str:
                      f"{_number(row['jitter_speed_mm_s'], 1)} | "
                      f"{_number(row['final_progress'])} |")
     return "\n".join(lines)
+
+
+def best_alphas(rows: list[dict[str, Any]], method: str = "clik-prioritized",
+                key: str = "all_joints_mm") -> dict[str, float]:
+    """The alpha of lowest ``key`` per (trajectory, HPE rate), ours and the paper's.
+
+    Example:
+        >>> rows = [{"trajectory": "slow", "hpe_rate": 5.0, "alpha": a, "method": "m",
+        ...          "all_joints_mm": e} for a, e in ((0.1, 3.0), (0.2, 2.0), (0.3, 2.5))]
+        >>> best_alphas(rows, "m")
+        {'slow 5 Hz': 0.2, 'slow 5 Hz (paper)': 0.2}
+    """
+    found: dict[str, float] = {}
+    for trajectory, rate in sorted({(r["trajectory"], r["hpe_rate"]) for r in rows
+                                    if r["method"] == method}, key=lambda g: (g[0], -g[1])):
+        mine = [r for r in rows if r["method"] == method and r["trajectory"] == trajectory
+                and r["hpe_rate"] == rate]
+        label = f"{trajectory} {rate:g} Hz"
+        found[label] = min(mine, key=lambda r: r[key])["alpha"]
+        theirs = PAPER_TABLE_I.get((trajectory, rate))
+        if theirs:
+            found[f"{label} (paper)"] = min(theirs, key=theirs.get)
+    return found
 
 
 def format_report(results: dict[str, Any]) -> str:
@@ -816,6 +847,9 @@ rate, and the ranking of the methods. Their Table II fingertip column cannot be 
 ## Table I: mean error over all finger points [mm]
 {format_table_one(results['table_i'])}
 
+Best alpha of `clik-prioritized` over all joints, ours and (paper) theirs:
+{", ".join(f"{label} {alpha:g}" for label, alpha in best_alphas(results['table_i']).items())}.
+
 Fingertips only [mm]:
 
 {format_table_one(results['table_i'], paper=False, key='fingertips_mm')}
@@ -835,11 +869,11 @@ Fingertips only [mm]:
 
 ## Lag and jitter
 An open hand held still for {settings['still_duration']:g} s (jitter: RMS distance of the
-fingertips from their mean, from the HPE noise alone), then four fingers flex in one step
-(lag: from the step to the moving fingertips covering half of it, median over
-{settings['lag_seeds']} run(s) with the step at another phase of the HPE clock). The paper
-reports about {PAPER_LAG_S:g} s at alpha 0.2 and 5 Hz on its own data. The 1-euro filter's
-settings per rate come from `one_euro_params`.
+fingertips from a straight line fitted through time from 1 s on, from the HPE noise alone),
+then four fingers flex in one step (lag: from the step to the moving fingertips covering
+half of it, median over {settings['lag_seeds']} run(s) with the step at another phase of
+the HPE clock). The paper reports about {PAPER_LAG_S:g} s at alpha 0.2 and 5 Hz on its
+own data. The 1-euro filter's settings per rate come from `one_euro_params`.
 
 {format_lag_table(results['lag'])}
 

@@ -198,3 +198,13 @@ def test_eval_paper_quick_writes_a_consistent_report(tmp_path, capsys):
         assert results["real"] is None
     assert all(isinstance(goal["met"], bool) for goal in results["goals"])
     assert "self-check: ok" in printed
+
+
+def test_a_slow_creep_while_still_is_not_jitter():
+    t = np.arange(0.0, 4.0, 0.01)
+    robot = np.zeros((len(t), 21, 3))
+    robot[:, :, 1] = 0.002 * t[:, None]  # 2 mm/s of steady convergence, no noise
+    reference = np.zeros((len(t), 21, 3))
+    reference[t >= 3.0, :, 2] = -0.05
+    metrics = step_metrics(_result(t, robot), reference, 3.0, settle_from=1.0)
+    assert metrics["jitter_mm"] < 1e-9
