@@ -448,6 +448,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
     for row in rows:
         row["ratio"] = row["median_us"] / base["median_us"]
         row["p99_ratio"] = row["p99_us"] / base["p99_us"]
+    notes += peer_comparison(rows)
     stream_info = {"model": stream.model, "source": stream.source, "frames": count,
                    "rate_hz": stream.rate, "synthetic": stream.synthetic,
                    "skipped_frames": stream.skipped, "dt_s": dt,
@@ -503,13 +504,11 @@ def load_peer_api() -> tuple[Any | None, str | None]:
         >>> (api is None) == (reason is not None)
         True
     """
-    try:
-        from .peers import dex_retargeting as api
-    except ImportError:
-        return None, f"peers: qpretarget.peers not available (install with {PEERS_INSTALL})"
+    from .peers import dex_retargeting as api
+
     reason = api.dex_retargeting_available()
     if reason is not None:
-        return None, f"peers: {reason}"
+        return None, f"peers skipped: {reason} (or `{PEERS_INSTALL}`)"
     return api, None
 
 
@@ -575,6 +574,35 @@ def _peer_rows(stream: RecordedStream, notes: list[str], cpu: str,
     notes.append("peers timed by their own loop after our rows (not interleaved); errors, "
                  "violations and smoothness recomputed from their q on our model")
     return rows
+
+
+def peer_comparison(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Per peer row: our fastest row at a lower fingertip error, and how many times faster.
+
+    Example:
+        >>> peer_comparison([
+        ...     {"controller": "dex-position", "solver": "-", "median_us": 1000.0,
+        ...      "tip_error_mm": 5.0, "violations": 9},
+        ...     {"controller": "qp-weighted", "solver": "daqp", "median_us": 50.0,
+        ...      "tip_error_mm": 1.0, "violations": 0}])
+        ['dex-position: qp-weighted/daqp is 20.0x faster per frame (median) at a lower \
+fingertip error, 1.00 vs 5.00 mm, and 0 vs 9 limit violations']
+    """
+    notes = []
+    ours = [row for row in rows if not str(row["controller"]).startswith("dex-")]
+    for peer in (row for row in rows if str(row["controller"]).startswith("dex-")):
+        better = [row for row in ours if row["tip_error_mm"] < peer["tip_error_mm"]]
+        if not better:
+            notes.append(f"{peer['controller']}: none of our rows has a lower fingertip error")
+            continue
+        fastest = min(better, key=lambda row: row["median_us"])
+        notes.append(
+            f"{peer['controller']}: {fastest['controller']}/{fastest['solver']} is "
+            f"{peer['median_us'] / fastest['median_us']:.1f}x faster per frame (median) at a "
+            f"lower fingertip error, {fastest['tip_error_mm']:.2f} vs "
+            f"{peer['tip_error_mm']:.2f} mm, and {fastest['violations']} vs "
+            f"{peer['violations']} limit violations")
+    return notes
 
 
 def _cell(value: Any, spec: str) -> str:

@@ -6,7 +6,6 @@ agreement with each other and the error measures are.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from types import SimpleNamespace
 
@@ -182,14 +181,16 @@ def test_peers_plug_into_the_report_with_ratios_to_the_baseline(monkeypatch):
     assert len(bs.format_stream_rows(report.rows).splitlines()) == 5
 
 
-@pytest.mark.skipif(importlib.util.find_spec("qpretarget.peers") is not None,
-                    reason="qpretarget.peers is installed here")
 def test_missing_peers_are_noted_with_the_install_command(monkeypatch):
+    from qpretarget.peers import dex_retargeting
+
+    monkeypatch.setattr(dex_retargeting, "dex_retargeting_available",
+                        lambda: "dex-retargeting cannot be imported (No module named 'torch')")
     monkeypatch.setattr(bs.RecordedStream, "is_menagerie_hand", property(lambda self: True))
     report = bs.bench_stream(bs.synthetic_stream(frames=4), controllers=["mink-ik"],
                              solvers=["daqp"], iterations=1)
     assert len(report.rows) == 1
-    assert any("qpretarget.peers not available" in note and bs.PEERS_INSTALL in note
+    assert any("peers skipped" in note and "torch" in note and bs.PEERS_INSTALL in note
                for note in report.notes)
 
 

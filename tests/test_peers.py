@@ -159,3 +159,22 @@ def test_main_prints_a_table(stream, menagerie_shadow_path, landmarks_path, caps
                      "--method", "position"]) == 0
     out = capsys.readouterr().out
     assert "dex-position" in out and "frame residual" in out
+
+
+@needs_dex
+def test_the_stream_benchmark_runs_the_peers_beside_our_controllers(menagerie_shadow_path,
+                                                                   landmarks_path):
+    from qpretarget import bench_stream as bs
+
+    stream = bs.record_stream(str(menagerie_shadow_path), frames=40,
+                              shared=landmarks_path.parents[1])
+    report = bs.bench_stream(stream, controllers=["qp-weighted"], solvers=["daqp"],
+                             iterations=1)
+    rows = {row["controller"]: row for row in report.rows}
+    assert {"dex-position", "dex-vector", "qp-weighted", "mink-ik"} <= set(rows)
+    for name in ("dex-position", "dex-vector"):
+        assert np.isfinite(rows[name]["median_us"]) and rows[name]["ratio"] > 0
+        # Measured on the real stream: the peers' tips sit millimetres off, ours below one.
+        assert rows["qp-weighted"]["tip_error_mm"] < rows[name]["tip_error_mm"]
+    assert rows["qp-weighted"]["violations"] == 0
+    assert any(note.startswith("dex-position: qp-weighted/daqp is") for note in report.notes)
