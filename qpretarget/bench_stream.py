@@ -676,43 +676,46 @@ def format_report(report: StreamReport) -> str:
 
 def plot_stream_rows(rows: Sequence[dict[str, Any]], path: str | Path,
                      title: str | None = None) -> Path:
-    """Write a PNG: median frame time (log x) against fingertip error, one labelled marker a row.
+    """Write a PNG: median frame time against fingertip error (both log), a marker a row.
 
-    Marker shape by controller, colour by solver.
+    Marker shape by controller, colour by solver, both named in the legend (rows of the
+    same controller often share an error, so labels on the points would overlap).
 
     Example:
         >>> # plot_stream_rows(report.rows, "bench.png")
     """
-    import matplotlib
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import ScalarFormatter
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plots import _pyplot, _save
 
+    plt = _pyplot()
     markers = "osD^vP*Xph<>"
     controllers = list(dict.fromkeys(row["controller"] for row in rows))
     solvers = list(dict.fromkeys(row["solver"] for row in rows))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    figure, axis = plt.subplots(figsize=(9, 5.5), dpi=110)
+    figure, axis = plt.subplots(figsize=(10, 5.5), dpi=110)
     for row in rows:
         x, y = row["median_us"], row["tip_error_mm"]
         if not (np.isfinite(x) and np.isfinite(y)):
             continue
         marker = markers[controllers.index(row["controller"]) % len(markers)]
         colour = colours[solvers.index(row["solver"]) % len(colours)]
-        axis.scatter(x, y, marker=marker, color=colour, s=50, zorder=3)
-        label = row["controller"] + ("" if row["solver"] == NO_SOLVER else f"/{row['solver']}")
-        axis.annotate(label, (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+        axis.scatter(x, y, marker=marker, color=colour, s=60, zorder=3, alpha=0.85)
+    handles = [Line2D([], [], marker=markers[i % len(markers)], linestyle="", color="black",
+                      label=name) for i, name in enumerate(controllers)]
+    handles += [Line2D([], [], marker="s", linestyle="", color=colours[i % len(colours)],
+                       label=f"solver {name}") for i, name in enumerate(solvers)]
+    axis.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     axis.set_xscale("log")
+    axis.set_yscale("log")
+    for formatter in (axis.yaxis.set_major_formatter, axis.yaxis.set_minor_formatter):
+        formatter(ScalarFormatter())
     axis.set_xlabel("median frame time [us] (log)")
-    axis.set_ylabel("fingertip error [mm]")
+    axis.set_ylabel("fingertip error [mm] (log)")
     axis.grid(True, which="both", alpha=0.3)
     axis.set_title(title or "controllers and solvers on one recorded stream")
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def write_outputs(report: StreamReport, out: str | Path) -> list[Path]:
