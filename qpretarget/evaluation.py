@@ -112,7 +112,8 @@ class EvalConfig:
         alphas: Low-pass factors of Table I and of the lag experiment.
         trajectories: Synthetic trajectories of Table I.
         hpe_rates: HPE rates of Table I and of the lag experiment [Hz].
-        table1_methods: Methods of Table I (labels of :data:`METHODS`).
+        table1_methods: Methods of Table I (labels of :data:`METHODS`, or one of them with
+            ``+one-euro``: see :func:`make_retargeter`).
         table2_methods: Methods of Table II.
         lag_methods: Methods of the lag experiment.
         lag_seeds: Step experiments per filter and HPE rate (the step falls at a different
@@ -131,7 +132,8 @@ class EvalConfig:
     alphas: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)
     trajectories: tuple[str, ...] = ("slow", "fast")
     hpe_rates: tuple[float, ...] = (5.0, 2.5)
-    table1_methods: tuple[str, ...] = ("clik-prioritized", "qp-weighted", "qp-hierarchy")
+    table1_methods: tuple[str, ...] = ("clik-prioritized", "qp-weighted", "qp-hierarchy",
+                                       "qp-hierarchy+one-euro")
     table2_methods: tuple[str, ...] = tuple(METHODS)
     lag_methods: tuple[str, ...] = ("clik-prioritized", "qp-hierarchy")
     lag_seeds: int = 4
@@ -213,15 +215,28 @@ def run_errors(result: RetargetResult, reference: np.ndarray | None) -> dict[str
 
 def make_retargeter(robot: RobotModel, method: str, alpha: float, control_rate: float,
                     keypoint_filter: str | None = None,
-                    filter_params: dict[str, Any] | None = None) -> Retargeter:
+                    filter_params: dict[str, Any] | None = None,
+                    hpe_rate: float | None = None) -> Retargeter:
     """A Retargeter running one of :data:`METHODS` with the given filter.
+
+    A method label may end in ``+one-euro`` (``qp-hierarchy+one-euro``): the method with
+    the 1-euro filter in place of eq. 2, set by :func:`one_euro_params` for ``hpe_rate``
+    and ``alpha`` (``alpha`` then sets how smooth it is at rest).
 
     Example:
         >>> robot = load_model("shadow_hand")
         >>> make_retargeter(robot, "qp-tips-only", 0.2, 100.0).controller.dip_cost
         0.0
+        >>> retargeter = make_retargeter(robot, "qp-weighted+one-euro", 0.2, 100.0, hpe_rate=5.0)
+        >>> type(retargeter.preprocessor.keypoint_filter).__name__
+        'OneEuroFilter'
     """
-    controller, params = METHODS[method]
+    base, _, with_filter = method.partition("+")
+    if with_filter:
+        if with_filter != "one-euro" or hpe_rate is None:
+            raise ValueError(f"{method!r}: only '+one-euro' is known, and it needs hpe_rate.")
+        keypoint_filter, filter_params = "one-euro", one_euro_params(hpe_rate, alpha)
+    controller, params = METHODS[base]
     return Retargeter(robot, controller=controller, alpha=alpha, control_rate=control_rate,
                       keypoint_filter=keypoint_filter, filter_params=filter_params, **params)
 
@@ -273,7 +288,8 @@ def _synthetic_runs(robot: RobotModel, config: EvalConfig, trajectory: str, rate
     for seed in range(config.seeds):
         motion = synthetic_trajectory(trajectory, config.duration, seed)
         hpe_t, frames = hpe_stream(motion, rate, config, seed)
-        retargeter = make_retargeter(robot, method, alpha, config.control_rate)
+        retargeter = make_retargeter(robot, method, alpha, config.control_rate,
+                                     hpe_rate=rate)
         result = retargeter.run(hpe_t, frames)
         reference = reference_points(result, retargeter.preprocessor, motion.t, motion.keypoints)
         runs.append(run_errors(result, reference))
@@ -472,7 +488,8 @@ def real_tables(robot: RobotModel, config: EvalConfig,
     native = float(1.0 / np.median(np.diff(sequence.t)))
 
     def run(method: str, alpha: float, rate: float | None) -> dict[str, Any]:
-        retargeter = make_retargeter(robot, method, alpha, config.control_rate)
+        retargeter = make_retargeter(robot, method, alpha, config.control_rate,
+                                     hpe_rate=rate or native)
         result = retargeter.run(sequence.t, sequence.keypoints, hpe_rate=rate)
         reference = reference_points(result, retargeter.preprocessor, sequence.t,
                                      sequence.keypoints)
@@ -805,6 +822,31 @@ def best_alphas(rows: list[dict[str, Any]], method: str = "clik-prioritized",
     return found
 
 
+def filter_comparison(rows: list[dict[str, Any]], method: str = "qp-hierarchy",
+                      key: str = "all_joints_mm") -> str:
+    """How often ``method+one-euro`` beats ``method`` on ``key``, over the Table I cells.
+
+    Example:
+        >>> rows = [{"trajectory": "slow", "hpe_rate": 5.0, "alpha": 0.2, "method": m,
+        ...          "all_joints_mm": e} for m, e in (("a", 2.0), ("a+one-euro", 1.5))]
+        >>> filter_comparison(rows, "a")
+        'a+one-euro is lower than a in 1 of 1 cells (by 0.50 mm on average)'
+    """
+    pairs = []
+    for row in rows:
+        if row["method"] == f"{method}+one-euro":
+            plain = _row(rows, trajectory=row.get("trajectory"), hpe_rate=row["hpe_rate"],
+                         alpha=row["alpha"], method=method)
+            if plain is not None:
+                pairs.append((plain[key], row[key]))
+    if not pairs:
+        return f"no {method}+one-euro rows"
+    lower = sum(better < plain for plain, better in pairs)
+    gain = float(np.mean([plain - better for plain, better in pairs]))
+    return (f"{method}+one-euro is lower than {method} in {lower} of {len(pairs)} cells "
+            f"(by {gain:.2f} mm on average)")
+
+
 def format_report(results: dict[str, Any]) -> str:
     """``report.md``: settings, the tables with the paper's numbers beside ours, figures."""
     settings = results["settings"]
@@ -849,6 +891,8 @@ rate, and the ranking of the methods. Their Table II fingertip column cannot be 
 
 Best alpha of `clik-prioritized` over all joints, ours and (paper) theirs:
 {", ".join(f"{label} {alpha:g}" for label, alpha in best_alphas(results['table_i']).items())}.
+The 1-euro filter in place of eq. 2 (its rest cutoff set by the column's alpha):
+{filter_comparison(results['table_i'])}.
 
 Fingertips only [mm]:
 

@@ -188,7 +188,7 @@ def test_eval_paper_quick_writes_a_consistent_report(tmp_path, capsys):
         assert f"]({name})" in report
     # Every Table I cell of the report is the number of results.json.
     assert format_table_one(results["table_i"]) in report
-    assert len(results["table_i"]) == 4 * 2 * 2 * 3
+    assert len(results["table_i"]) == 4 * 2 * 2 * 4
     assert {row["method"] for row in results["table_ii"]} >= {"clik-single", "qp-hierarchy",
                                                                "qp-tips-only"}
     if has_real:

@@ -347,10 +347,14 @@ class QPController(Controller):
         return A, b, G, h
 
     def solve_box(self, H, c, lower, upper, A=None, b=None, G=None, h=None,
-                  backend: QPBackend | None = None) -> np.ndarray:
+                  backend: QPBackend | None = None,
+                  on_failure: str = "the configuration is held for this iteration"
+                  ) -> np.ndarray:
         """Solve one QP with the safety policy: project, or hold on failure (counted).
 
-        ``backend`` defaults to :attr:`backend`.
+        ``backend`` defaults to :attr:`backend`; ``on_failure`` says in the warning what the
+        caller does with a failed solve (the zero step returned here holds the
+        configuration).
         """
         result = (backend or self.backend).solve(H, c, lower, upper, A, b, G, h)
         self.last_solve_time = result.solve_time
@@ -359,8 +363,8 @@ class QPController(Controller):
         if not result.found:
             self.stats["failed_solves"] += 1
             warnings.warn(
-                f"{self.solver} failed ({result.status}); the configuration is held for this "
-                "iteration. Try another solver or tighter solver_options.",
+                f"{self.solver} failed ({result.status}); {on_failure}. Try another solver "
+                "or tighter solver_options.",
                 SolverFailureWarning, stacklevel=3)
             return np.zeros_like(c)
         x = result.x
@@ -599,8 +603,11 @@ class HierarchicalQP(QPController):
             # result is clipped back into the true bounds.
             slack = BOUND_SLACK if kept.shape[0] else 0.0
             failed_before = self.stats["failed_solves"]
-            candidate = self.solve_box(H, c, lower - slack, upper + slack, A, b, G, h,
-                                       backend=self.level_backend(level))
+            candidate = self.solve_box(
+                H, c, lower - slack, upper + slack, A, b, G, h,
+                backend=self.level_backend(level),
+                on_failure=(f"this iteration keeps the solution of level {level}" if level
+                            else "the configuration is held for this iteration"))
             if self.stats["failed_solves"] == failed_before:
                 solution = _clip(candidate, lower, upper, out=candidate)
             self.last_level_solutions.append(solution.copy())
