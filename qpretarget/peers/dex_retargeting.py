@@ -10,7 +10,7 @@ Decisions, each measured or read from dex-retargeting's source:
 * **Frames.** dex-retargeting works in the root frame of dex-urdf's Shadow Hand URDF. Its
   ``palm`` link and the Menagerie body ``rh_palm`` are the same frame (both come from
   Shadow's sr_description): at equal joint angles the 21 keypoint points of the two models
-  agree within 0.08 mm in the palm frame with the identity transform
+  agree within 0.1 mm in the palm frame with the identity transform
   (:func:`frame_residual_mm`). Targets go into the URDF root frame through the URDF's own
   forward kinematics of ``palm`` at the (fixed) wrist angles.
 * **Joints.** dex names are ours without the ``rh_`` prefix (``FFJ4`` is ``rh_FFJ4``),
