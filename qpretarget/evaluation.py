@@ -527,30 +527,41 @@ def _row(rows: Iterable[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
 def evaluate_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     """The issue's goals, each with its verdict (``met``: True/False/None) and evidence."""
     goals = []
-    table1 = results["table_i"]
-    cells = sorted({(r["trajectory"], r["hpe_rate"], r["alpha"]) for r in table1})
-    qp_methods = [m for m in ("qp-weighted", "qp-hierarchy")
-                  if any(r["method"] == m for r in table1)]
-    losses, violations = [], 0
-    for trajectory, rate, alpha in cells:
-        paper = _row(table1, trajectory=trajectory, hpe_rate=rate, alpha=alpha,
-                     method="clik-prioritized")
-        for method in qp_methods:
-            ours = _row(table1, trajectory=trajectory, hpe_rate=rate, alpha=alpha,
-                        method=method)
-            if paper is None or ours is None:
-                continue
-            violations += ours["violations"]
-            if not ours["fingertips_mm"] < paper["fingertips_mm"]:
-                losses.append(f"{method} {trajectory} {rate:g} Hz alpha {alpha:g}: "
-                              f"{ours['fingertips_mm']:.2f} vs {paper['fingertips_mm']:.2f} mm")
+    tables = [("synthetic", results["table_i"])]
+    if results.get("real"):
+        tables.append(("real", results["real"]["table_i"]))
+    losses, violations, counts = [], 0, []
+    qp_methods: list[str] = []
+    for name, table in tables:
+        cells = sorted({(r.get("trajectory", "real"), r["hpe_rate"], r["alpha"])
+                        for r in table})
+        methods = [m for m in ("qp-weighted", "qp-hierarchy")
+                   if any(r["method"] == m for r in table)]
+        qp_methods += methods
+        lost_before = len(losses)
+        for trajectory, rate, alpha in cells:
+            where = {"hpe_rate": rate, "alpha": alpha}
+            if name == "synthetic":
+                where["trajectory"] = trajectory
+            paper = _row(table, method="clik-prioritized", **where)
+            for method in methods:
+                ours = _row(table, method=method, **where)
+                if paper is None or ours is None:
+                    continue
+                violations += ours["violations"]
+                if not ours["fingertips_mm"] < paper["fingertips_mm"]:
+                    losses.append(f"{name} {method} {trajectory} {rate:g} Hz alpha {alpha:g}: "
+                                  f"{ours['fingertips_mm']:.2f} vs "
+                                  f"{paper['fingertips_mm']:.2f} mm")
+        total = len(cells) * len(methods)
+        counts.append(f"{name}: {total - (len(losses) - lost_before)} of {total} cells better")
     goals.append({
         "goal": "QP controllers beat clik-prioritized on fingertip error at every alpha and "
-                "HPE rate (Table I), with zero joint-limit violations",
+                "HPE rate (Table I, and its real-landmark version), with zero joint-limit "
+                "violations",
         "met": bool(qp_methods) and not losses and violations == 0,
-        "evidence": (f"{len(cells) * len(qp_methods) - len(losses)} of "
-                     f"{len(cells) * len(qp_methods)} cells better; QP violations "
-                     f"{violations}" + ("; worse: " + "; ".join(losses) if losses else "")),
+        "evidence": ("; ".join(counts) + f"; QP violations {violations}"
+                     + ("; worse: " + "; ".join(losses) if losses else "")),
     })
     table2 = results["table_ii"]
     hierarchy, tips_only = _row(table2, method="qp-hierarchy"), _row(table2, method="qp-tips-only")
