@@ -76,9 +76,9 @@ from .control import CONTROLLERS, make_controller
 from .control.base import Controller
 from .control.qp import QPController
 from .control.solvers import installed_solvers
-from .exceptions import InvalidParameter, SolverNotInstalled, UnknownController
+from .exceptions import InvalidParameter, PeerAssetsNotFound, SolverNotInstalled, UnknownController
 from .keypoints import FINGER_POINT_INDICES
-from .metrics import joint_smoothness
+from .metrics import joint_limit_violations, joint_smoothness
 from .models import RobotModel, load_model
 from .preprocess import Preprocessor
 from .targets import Targets
@@ -309,7 +309,7 @@ def point_error_columns(robot: RobotModel, q_frames: np.ndarray,
         >>> point_error_columns(robot, q, robot.hand_frame_keypoints(q[0])[None])
         {'tip_error_mm': 0.0, 'points_error_mm': 0.0, 'all_joints_error_mm': 0.0}
     """
-    reached = np.stack([robot.hand_frame_keypoints(q) for q in q_frames])
+    reached = robot.hand_frame_keypoints(q_frames)
     error = np.linalg.norm(reached - hand_points, axis=-1) * 1e3
     return {"tip_error_mm": float(error[:, TIPS].mean()),
             "points_error_mm": float(error[:, TEN_POINTS].mean()),
@@ -317,10 +317,9 @@ def point_error_columns(robot: RobotModel, q_frames: np.ndarray,
 
 
 def _limit_columns(robot: RobotModel, q: np.ndarray) -> dict[str, Any]:
-    q = q.reshape(-1, robot.nq)
-    excess = np.maximum(q - robot.upper, robot.lower - q)
-    return {"violations": int(np.count_nonzero(excess > 0)),
-            "max_violation_rad": float(max(excess.max(initial=0.0), 0.0))}
+    found = joint_limit_violations(q.reshape(-1, robot.nq), robot.lower, robot.upper,
+                                   tolerance=0.0)
+    return {"violations": found.count, "max_violation_rad": found.max_rad}
 
 
 def _resolve(controllers: Sequence[str] | None,
@@ -517,9 +516,10 @@ def peer_row(stream: RecordedStream, run: Any, cpu: str = "",
     """One table row from a peer's run (a ``PeerRun``), in the columns of our rows.
 
     Timing comes from the peer's ``frame_time_s`` (NaN for its untimed warm-up frames); the
-    errors, violations and smoothness are recomputed from its ``q`` on our model, exactly as
-    for our rows (the peer's own numbers are kept as ``peer_*``). A peer solves one
-    optimisation per frame: no step columns, success rate or solver iterations (None).
+    errors, violations and smoothness come from its ``q`` on our model by the same code as
+    our rows', and ``urdf_violations`` from the peer (against its own URDF's limits). A
+    peer solves one optimisation per frame: no step columns, success rate or solver
+    iterations (None).
 
     Example:
         >>> from types import SimpleNamespace
@@ -546,11 +546,6 @@ def peer_row(stream: RecordedStream, run: Any, cpu: str = "",
         **_limit_columns(stream.robot, q),
         "smoothness": joint_smoothness(q, stream.robot.finger_joint_columns),
         "urdf_violations": int(run.urdf_violations),
-        "peer_tip_error_mm": float(np.mean(run.tip_error_mm)),
-        "peer_points_error_mm": float(np.mean(run.points_error_mm)),
-        "peer_violations": int(run.violations),
-        "peer_max_violation_rad": float(run.max_violation_rad),
-        "peer_smoothness": float(run.smoothness),
         "settings": dict(run.settings),
         "frames": len(q), "timed_frames": int(np.isfinite(frame_time).sum()),
         "peer": True, "cpu": cpu, "versions": found_versions or {},
@@ -569,10 +564,15 @@ def _peer_rows(stream: RecordedStream, notes: list[str], cpu: str,
         return []
     rows = []
     for method in api.DEX_RETARGETING_METHODS:
-        run = api.run_dex_retargeting(method, stream.robot, stream.hand_points)
+        try:
+            run = api.run_dex_retargeting(method, stream.robot, stream.hand_points)
+        except PeerAssetsNotFound as error:
+            # The measured rows stay: only the peer is left out.
+            notes.append(f"peers skipped: {error}")
+            return rows
         rows.append(peer_row(stream, run, cpu, found_versions))
     notes.append("peers timed by their own loop after our rows (not interleaved); errors, "
-                 "violations and smoothness recomputed from their q on our model")
+                 "violations and smoothness from their q on our model, as for our rows")
     return rows
 
 

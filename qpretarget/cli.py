@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .exceptions import QPRetargetError
+from .exceptions import InvalidParameter, QPRetargetError
 
 
 def _add_run_options(parser: argparse.ArgumentParser, model_default: str) -> None:
@@ -120,8 +120,17 @@ def _retarget(args: argparse.Namespace) -> int:
 
 def _bench_step(args: argparse.Namespace) -> int:
     from .bench import bench_step, format_rows, versions, write_json
+    from .bench_stream import DEFAULT_ITERATIONS
 
-    models = args.model or _default_bench_models()
+    stream_only = [flag for flag, given in (
+        ("--controller", args.controller), ("--frames", args.frames is not None),
+        ("--iterations", args.iterations != DEFAULT_ITERATIONS), ("--no-peers", args.no_peers),
+        ("--out", args.out)) if given]
+    if stream_only:
+        raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
+                               "stream`, not of `bench step`.")
+    models = [args.model] if isinstance(args.model, str) else args.model
+    models = models or _default_bench_models()
     steps, warmup = (300, 50) if args.quick else (args.steps, args.warmup)
     print(f"qpretarget bench step: {steps} measured steps after {warmup} warm-up steps, "
           "one QP iteration per step; ratio = median (p99) over mink.solve_ik's in the "
@@ -150,9 +159,11 @@ def _eval_paper(args: argparse.Namespace) -> int:
         landmarks = args.landmarks or _shared_file("data/human_hand_video_landmarks.npz")
         overrides["landmarks"] = str(landmarks) if landmarks else None
     config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
+    no_landmarks = ("none (--landmarks none)" if args.landmarks == "none"
+                    else "none (not found in ../shared; pass --landmarks FILE)")
     print(f"qpretarget eval paper{' --quick' if args.quick else ''}: model {config.model}, "
           f"{config.seeds} seed(s), {config.duration:g} s trajectories, real landmarks: "
-          f"{config.landmarks or 'none (not found; pass --landmarks FILE)'}")
+          f"{config.landmarks or no_landmarks}")
     results = run_paper_evaluation(config, args.out, progress=None if not args.quiet else False)
     print("\nTable I, mean error over all finger points [mm] (true motion):")
     print(format_table_one(results["table_i"]))
@@ -212,27 +223,36 @@ def _bench_stream(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_stream_options(parser: argparse.ArgumentParser) -> None:
+def _add_stream_options(parser: argparse.ArgumentParser, subcommand: bool = False) -> None:
+    """The stream benchmark's options, on ``bench`` and again on ``bench stream``.
+
+    On the subcommand they default to nothing (``SUPPRESS``), so that an option given
+    before the word ``stream`` is not overwritten by the subcommand's default.
+    """
     from .bench_stream import DEFAULT_ITERATIONS, QUICK_FRAMES
 
-    parser.add_argument("--model", default=None,
+    def default(value):
+        return argparse.SUPPRESS if subcommand else value
+
+    parser.add_argument("--model", default=default(None),
                         help="built-in model name or MJCF path (default: the real Shadow Hand "
                         "of ../shared, else shadow_hand on a synthetic stream); with an arm "
                         "(shadow_ur10) the palm targets drive it")
-    parser.add_argument("--solver", action="append", default=None,
+    parser.add_argument("--solver", action="append", default=default(None),
                         help="QP solver (repeatable; default: the installed ones of daqp, "
                         "osqp, proxqp, quadprog)")
-    parser.add_argument("--controller", action="append", default=None,
+    parser.add_argument("--controller", action="append", default=default(None),
                         help="controller (repeatable; default: every registered one)")
-    parser.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+    parser.add_argument("--iterations", type=int, default=default(DEFAULT_ITERATIONS),
                         help="control steps per HPE frame (dt = 1 / (rate * iterations))")
-    parser.add_argument("--frames", type=int, default=None,
+    parser.add_argument("--frames", type=int, default=default(None),
                         help="use only the first N frames of the stream")
-    parser.add_argument("--quick", action="store_true",
+    parser.add_argument("--quick", action="store_true", default=default(False),
                         help=f"the first {QUICK_FRAMES} frames (for CI)")
-    parser.add_argument("--no-peers", action="store_true", help="do not run the peers")
-    parser.add_argument("--json", default=None, help="write the report as JSON")
-    parser.add_argument("--out", default=None,
+    parser.add_argument("--no-peers", action="store_true", default=default(False),
+                        help="do not run the peers")
+    parser.add_argument("--json", default=default(None), help="write the report as JSON")
+    parser.add_argument("--out", default=default(None),
                         help="folder for bench.md, bench.json and bench.png")
 
 
@@ -303,19 +323,22 @@ def build_parser() -> argparse.ArgumentParser:
     stream = bench_sub.add_parser(
         "stream", help="every controller x solver on one recorded target stream, with peers "
         "(the default of `qpretarget bench`)")
-    _add_stream_options(stream)
+    _add_stream_options(stream, subcommand=True)
     stream.set_defaults(func=_bench_stream)
     step = bench_sub.add_parser("step", help="time one control step per model, controller "
                                 "and solver against mink.solve_ik")
-    step.add_argument("--model", action="append", default=None,
+    # The options `bench` has too default to nothing here, so that one given before the
+    # word `step` counts (see _add_stream_options).
+    step.add_argument("--model", action="append", default=argparse.SUPPRESS,
                       help="model name or MJCF path (repeatable; default: the real Shadow "
                       "Hand from ../shared when present, and shadow_ur10)")
-    step.add_argument("--solver", action="append", default=None,
+    step.add_argument("--solver", action="append", default=argparse.SUPPRESS,
                       help="solver (repeatable; default: every installed one)")
     step.add_argument("--steps", type=int, default=2000, help="measured steps per row")
     step.add_argument("--warmup", type=int, default=200, help="unmeasured steps first")
-    step.add_argument("--quick", action="store_true", help="300 steps (for CI)")
-    step.add_argument("--json", default=None, help="write the rows as JSON")
+    step.add_argument("--quick", action="store_true", default=argparse.SUPPRESS,
+                      help="300 steps (for CI)")
+    step.add_argument("--json", default=argparse.SUPPRESS, help="write the rows as JSON")
     step.set_defaults(func=_bench_step)
 
     evaluate = sub.add_parser("eval", help="evaluations: the paper's experiments")

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from .exceptions import InputFileNotFound, InvalidParameter
 from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_INDICES
 from .metrics import summarize
 from .models import RobotModel, load_model
@@ -87,13 +88,11 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "qp-tips-only": ("qp-weighted", {"dip_cost": 0.0}),
 }
 
-#: Filters compared in the lag experiment, by label: (Retargeter filter arguments), where
-#: ``alpha`` is the paper's low-pass factor and ``one-euro`` is tuned per HPE rate by
-#: :func:`one_euro_params`.
-LAG_FILTERS = ("lowpass", "one-euro")
+#: Time the step experiment runs on after its still phase [s]; the step falls in its first
+#: HPE period, so a lag is at most this.
+STEP_WINDOW_S = 4.0
 
 TIPS = [TIP_INDICES[f] for f in FINGERS]
-DIPS = [FINGER_CHAINS[f][-2] for f in FINGERS]
 MOVING_TIPS = [TIP_INDICES[f] for f in FINGERS[1:]]  # the step moves all but the thumb
 
 
@@ -141,6 +140,21 @@ class EvalConfig:
     landmarks: str | None = None
     real_rates: tuple[float | None, ...] = (None, 5.0, 2.5)
 
+    def __post_init__(self) -> None:
+        # Checked here, before minutes of synthetic runs, not when the real tables start.
+        for name in ("seeds", "lag_seeds"):
+            if int(getattr(self, name)) < 1:
+                raise InvalidParameter(f"{name} must be at least 1, got {getattr(self, name)}.")
+        for name in ("duration", "still_duration", "control_rate"):
+            if not getattr(self, name) > 0:
+                raise InvalidParameter(f"{name} must be positive, got {getattr(self, name)}.")
+        if not (self.alphas and self.hpe_rates and self.trajectories):
+            raise InvalidParameter("alphas, hpe_rates and trajectories must not be empty.")
+        if self.landmarks is not None and not Path(self.landmarks).is_file():
+            raise InputFileNotFound(f"No landmarks file at {self.landmarks}; pass an existing "
+                                    "file, or leave the real-data tables out (landmarks=None, "
+                                    "--landmarks none).")
+
     @classmethod
     def quick(cls, **overrides: Any) -> EvalConfig:
         """A small configuration for CI: every table, one seed, short trajectories.
@@ -150,7 +164,7 @@ class EvalConfig:
             'shadow_hand'
         """
         values = dict(duration=4.0, seeds=1, lag_seeds=1, still_duration=4.0,
-                      alphas=(0.1, 0.2, 0.3, 0.4), real_rates=(5.0,))
+                      real_rates=(5.0,))
         values.update(overrides)
         return cls(**values)
 
@@ -232,9 +246,13 @@ def make_retargeter(robot: RobotModel, method: str, alpha: float, control_rate: 
         'OneEuroFilter'
     """
     base, _, with_filter = method.partition("+")
+    if base not in METHODS:
+        raise InvalidParameter(f"Unknown method {method!r}: choose one of {sorted(METHODS)}, "
+                               "optionally with '+one-euro'.")
     if with_filter:
         if with_filter != "one-euro" or hpe_rate is None:
-            raise ValueError(f"{method!r}: only '+one-euro' is known, and it needs hpe_rate.")
+            raise InvalidParameter(f"{method!r}: only '+one-euro' is known, and it needs "
+                                   "hpe_rate.")
         keypoint_filter, filter_params = "one-euro", one_euro_params(hpe_rate, alpha)
     controller, params = METHODS[base]
     return Retargeter(robot, controller=controller, alpha=alpha, control_rate=control_rate,
@@ -326,15 +344,32 @@ def table_one(robot: RobotModel, config: EvalConfig,
 
 def table_two(robot: RobotModel, config: EvalConfig, keep: dict[str, RetargetResult],
               trajectory: str = "slow", rate: float = 5.0, alpha: float = 0.2,
-              tick: Callable[[str], None] = lambda _: None) -> list[dict[str, Any]]:
-    """Table II: every method on the slow trajectory; ``keep`` gets seed 0's results."""
+              tick: Callable[[str], None] = lambda _: None,
+              table1: list[dict[str, Any]] | None = None,
+              table1_results: dict[str, RetargetResult] | None = None,
+              ) -> list[dict[str, Any]]:
+    """Table II: every method on the slow trajectory; ``keep`` gets seed 0's results.
+
+    A method that Table I ran in the same configuration is not run again: its row of
+    ``table1`` (and its kept result of ``table1_results``) is reused, the runs being
+    deterministic.
+    """
     rows = []
     for method in config.table2_methods:
-        tick(f"table II {method}")
-        runs = _synthetic_runs(robot, config, trajectory, rate, alpha, method, keep)
+        done = _row(table1 or [], trajectory=trajectory, hpe_rate=rate, alpha=alpha,
+                    method=method)
+        if done is not None and table1_results and method in table1_results:
+            keep[method] = table1_results[method]
+            aggregate = {k: v for k, v in done.items()
+                         if k not in ("trajectory", "hpe_rate", "alpha", "method",
+                                      "paper_all_joints_mm")}
+        else:
+            tick(f"table II {method}")
+            aggregate = _aggregate(_synthetic_runs(robot, config, trajectory, rate, alpha,
+                                                   method, keep))
         paper = PAPER_TABLE_II.get(method)
         rows.append({"trajectory": trajectory, "hpe_rate": rate, "alpha": alpha,
-                     "method": method, **_aggregate(runs),
+                     "method": method, **aggregate,
                      "paper_all_joints_mm": paper[0] if paper else None,
                      "paper_fingertips": paper[1] if paper else None})
     return rows
@@ -362,6 +397,12 @@ def one_euro_params(rate: float, alpha: float = 0.2) -> dict[str, float]:
         >>> round(one_euro_params(5.0)["min_cutoff"], 4)
         0.0597
     """
+    if not (math.isfinite(rate) and rate > 0.0):
+        raise InvalidParameter(f"The HPE rate must be a positive number of Hz, got {rate}.")
+    if not 0.0 < alpha < 1.0:
+        raise InvalidParameter(
+            f"The 1-euro settings follow eq. 2's alpha, which must be in (0, 1) here (1 means "
+            f"no filtering, which no rest cutoff matches), got {alpha}.")
     period = 1.0 / rate
     matched = alpha / ((1.0 - alpha) * 2.0 * math.pi * period)
     return {"min_cutoff": ONE_EURO_REST_FRACTION * matched, "beta": ONE_EURO_BETA,
@@ -431,7 +472,7 @@ def lag_table(robot: RobotModel, config: EvalConfig,
     filters: list[tuple[str, float, str | None, dict[str, float] | None]] = [
         (f"lowpass alpha {alpha:g}", alpha, None, None) for alpha in config.alphas]
     rows = []
-    duration = config.still_duration + 4.0
+    duration = config.still_duration + STEP_WINDOW_S
     for rate in config.hpe_rates:
         one_euro = one_euro_params(rate)
         for label, alpha, name, params in filters + [("one-euro", 0.2, "one-euro", one_euro)]:
@@ -505,9 +546,13 @@ def real_tables(robot: RobotModel, config: EvalConfig,
     rate = config.real_rates[0]
     table2 = []
     for method in config.table2_methods:
-        tick(f"real table II {method}")
-        table2.append({"hpe_rate": rate or native, "alpha": 0.2, "method": method,
-                       **_aggregate([run(method, 0.2, rate)])})
+        # Table I's row when it ran the same configuration (the runs are deterministic).
+        done = _row(table1, hpe_rate=rate or native, alpha=0.2, method=method)
+        if done is None:
+            tick(f"real table II {method}")
+            done = {"hpe_rate": rate or native, "alpha": 0.2, "method": method,
+                    **_aggregate([run(method, 0.2, rate)])}
+        table2.append(done)
     return {"file": Path(config.landmarks).name, "frames": int(len(sequence.t)),
             "native_rate": native, "table_i": table1, "table_ii": table2}
 
@@ -679,7 +724,8 @@ def run_paper_evaluation(config: EvalConfig, out: str | Path,
     timing["table_i_s"] = time.perf_counter() - clock
     clock = time.perf_counter()
     table2_results: dict[str, RetargetResult] = {}
-    table2 = table_two(robot, config, table2_results, rate=config.hpe_rates[0], tick=tick)
+    table2 = table_two(robot, config, table2_results, rate=config.hpe_rates[0], tick=tick,
+                       table1=table1, table1_results=kept.get("slow"))
     timing["table_ii_s"] = time.perf_counter() - clock
     clock = time.perf_counter()
     curves: dict[Any, Any] = {}
@@ -719,7 +765,7 @@ def run_paper_evaluation(config: EvalConfig, out: str | Path,
         f"step response, {method}, {rate:g} Hz HPE (first run)").name
 
     settings = dataclasses.asdict(config)
-    settings["step_window_s"] = 4.0
+    settings["step_window_s"] = STEP_WINDOW_S
     results: dict[str, Any] = {
         "settings": settings,
         "model": robot.name,

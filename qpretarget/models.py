@@ -342,11 +342,24 @@ class RobotModel:
                 data.xmat[self.hand_body_id].reshape(3, 3).copy())
 
     def hand_frame_keypoints(self, q: np.ndarray | None = None) -> np.ndarray:
-        """Robot keypoints in the hand frame (21, 3) [m] at ``q`` (default: initial_q())."""
+        """Robot keypoints in the hand frame [m] at ``q`` (default: initial_q()).
+
+        ``q`` of shape (nq,) gives (21, 3); a sequence (N, nq) gives (N, 21, 3), computed
+        with one MjData.
+
+        Example:
+            >>> robot = load_model("shadow_hand")
+            >>> robot.hand_frame_keypoints(np.stack([robot.initial_q()] * 2)).shape
+            (2, 21, 3)
+        """
         data = mujoco.MjData(self.model)
-        self.forward(data, self.initial_q() if q is None else q)
-        position, rotation = self.hand_pose(data)
-        return (self.keypoint_positions(data) - position) @ rotation
+        q = self.initial_q() if q is None else np.asarray(q, dtype=float)
+        out = np.empty(q.shape[:-1] + (len(self.sites), 3))
+        for index in np.ndindex(q.shape[:-1]):
+            self.forward(data, q[index])
+            position, rotation = self.hand_pose(data)
+            out[index] = (self.keypoint_positions(data) - position) @ rotation
+        return out
 
     def straight_q(self) -> np.ndarray:
         """The initial configuration with every finger joint at 0 (clipped into range)."""

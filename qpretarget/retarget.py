@@ -134,7 +134,8 @@ class Retargeter:
         Readings arrive at their own times ``hpe_t``; with ``hpe_rate`` the stream is
         resampled to that rate first (the latest reading at or before each HPE tick), as a
         slower estimator would deliver it. Control steps run from the first reading for
-        ``duration`` seconds (default: until the last reading).
+        ``duration`` seconds (default: until the last reading). The pre-processing starts
+        afresh (filters, calibration); the robot starts from its current configuration.
 
         Example:
             >>> from qpretarget.synth import slow_trajectory, sample_hpe
@@ -145,6 +146,11 @@ class Retargeter:
         """
         hpe_t = np.asarray(hpe_t, dtype=float)
         keypoints = check_sequence(keypoints)
+        # A recording starts afresh: no filter state, calibration or targets of an earlier
+        # stream (the 1-euro filter would refuse its earlier time stamps). The
+        # configuration stays where it is.
+        self.preprocessor.reset()
+        self.targets = None
         if hpe_t.shape != (keypoints.shape[0],):
             raise InvalidParameter(
                 f"hpe_t has {hpe_t.shape} entries for {keypoints.shape[0]} frames.")

@@ -156,7 +156,8 @@ def test_peer_row_recomputes_errors_from_the_peers_q():
     assert row["controller"] == "dex-vector" and row["solver"] == "-"
     assert row["median_us"] == pytest.approx(4000.0) and row["timed_frames"] == 2
     assert row["violations"] == 1 and row["max_violation_rad"] == pytest.approx(0.25)
-    assert row["peer_tip_error_mm"] == 9.0 and row["tip_error_mm"] != 9.0
+    # The errors are measured from the peer's q, not copied from its own report (9 mm).
+    assert "peer_tip_error_mm" not in row and row["tip_error_mm"] != 9.0
     assert row["all_joints_error_mm"] == pytest.approx(distances[:, 1:21].mean() * 1e3)
     assert row["tip_error_mm"] == pytest.approx(distances[:, [4, 8, 12, 16, 20]].mean() * 1e3)
     assert row["smoothness"] == pytest.approx(
@@ -229,3 +230,19 @@ def test_bench_command_reports_bad_names(capsys):
     assert "clik-single" in capsys.readouterr().err
     assert main(["bench", "--frames", "0"]) == 2
     assert "frames must be >= 1" in capsys.readouterr().err
+
+
+def test_a_peer_without_its_urdf_leaves_the_measured_rows(monkeypatch):
+    from qpretarget.exceptions import PeerAssetsNotFound
+
+    def missing(method, robot, points, warmup=3):
+        raise PeerAssetsNotFound("the dex-urdf Shadow Hand is not in the shared folder")
+
+    api = SimpleNamespace(DEX_RETARGETING_METHODS=("position",),
+                          dex_retargeting_available=lambda: None, run_dex_retargeting=missing)
+    monkeypatch.setattr(bs, "load_peer_api", lambda: (api, None))
+    monkeypatch.setattr(bs.RecordedStream, "is_menagerie_hand", property(lambda self: True))
+    report = bs.bench_stream(bs.synthetic_stream(frames=4), controllers=["mink-ik"],
+                             solvers=["daqp"], iterations=1)
+    assert [row["controller"] for row in report.rows] == ["mink-ik"]
+    assert any("dex-urdf" in note for note in report.notes)

@@ -99,3 +99,24 @@ def test_retarget_with_the_one_euro_filter(tmp_path):
     # Set for 5 Hz: 0.3 of the cutoff that matches eq. 2's alpha 0.2 at that rate.
     assert settings["filter_params"]["min_cutoff"] == pytest.approx(0.3 * 0.2 / 0.8 / (
         2 * np.pi * 0.2))
+
+
+def test_bench_options_count_before_and_after_the_subcommand(capsys):
+    from qpretarget.cli import build_parser
+
+    parser = build_parser()
+    before = parser.parse_args(["bench", "--quick", "--frames", "7", "stream"])
+    assert before.quick and before.frames == 7
+    assert parser.parse_args(["bench", "--solver", "osqp", "step"]).solver == ["osqp"]
+    assert parser.parse_args(["bench", "--quick", "step"]).quick
+    # Stream-only options are refused by `bench step` instead of being ignored.
+    assert main(["bench", "--frames", "5", "step"]) == 2
+    assert "--frames" in capsys.readouterr().err
+
+
+def test_one_euro_needs_an_alpha_below_one(tmp_path, capsys):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=30.0)
+    source = write_keypoints(tmp_path / "input.npz", KeypointSequence(hpe_t, frames))
+    assert main(["retarget", str(source), "-o", str(tmp_path / "o.npz"), "--filter",
+                 "one-euro", "--alpha", "1", "--quiet"]) == 2
+    assert "alpha" in capsys.readouterr().err

@@ -196,7 +196,10 @@ def test_eval_paper_quick_writes_a_consistent_report(tmp_path, capsys):
         assert "## Real landmarks" in report
     else:
         assert results["real"] is None
-    assert all(isinstance(goal["met"], bool) for goal in results["goals"])
+    # The verdicts follow from the numbers written beside them.
+    assert evaluate_goals(results) == results["goals"]
+    assert all(f"**{'met' if goal['met'] else 'NOT met'}**: {goal['goal']}" in report
+               for goal in results["goals"])
     assert "self-check: ok" in printed
 
 
@@ -208,3 +211,31 @@ def test_a_slow_creep_while_still_is_not_jitter():
     reference[t >= 3.0, :, 2] = -0.05
     metrics = step_metrics(_result(t, robot), reference, 3.0, settle_from=1.0)
     assert metrics["jitter_mm"] < 1e-9
+
+
+def test_config_and_method_mistakes_are_refused_before_any_run(tmp_path):
+    from qpretarget.evaluation import make_retargeter
+    from qpretarget.exceptions import InputFileNotFound
+
+    with pytest.raises(InvalidParameter, match="seeds"):
+        EvalConfig(seeds=0)
+    with pytest.raises(InputFileNotFound, match="--landmarks none"):
+        EvalConfig.quick(landmarks=str(tmp_path / "missing.npz"))
+    robot = load_model("shadow_hand")
+    with pytest.raises(InvalidParameter, match="Unknown method"):
+        make_retargeter(robot, "qp-magic", 0.2, 100.0)
+    with pytest.raises(InvalidParameter, match="needs hpe_rate"):
+        make_retargeter(robot, "qp-weighted+one-euro", 0.2, 100.0)
+    with pytest.raises(InvalidParameter, match=r"\(0, 1\)"):
+        one_euro_params(5.0, alpha=1.0)
+
+
+def test_a_retargeter_runs_two_recordings_one_after_the_other():
+    motion = slow_trajectory(duration=1.0)
+    hpe_t, frames = sample_hpe(motion, rate=10.0, noise_std=0.002)
+    retargeter = Retargeter("shadow_hand", controller="qp-weighted",
+                            keypoint_filter="one-euro", filter_params=one_euro_params(10.0))
+    first = retargeter.run(hpe_t, frames)
+    retargeter.reset()
+    second = retargeter.run(hpe_t, frames)  # the same time stamps again: a fresh filter
+    np.testing.assert_allclose(second.q, first.q, atol=1e-12)

@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import shared_file
 
 from qpretarget.exceptions import InvalidParameter, PeerNotInstalled
 from qpretarget.peers import (
@@ -92,8 +93,18 @@ def _stream(model_path: str, landmarks_path: str, alpha: float):
 
 
 @pytest.fixture
-def stream(menagerie_shadow_path, landmarks_path):
-    """Our model and our targets (alpha 0.2) on the real landmarks, computed once."""
+def dex_urdf():
+    """The dex-urdf Shadow Hand of ``shared/peers`` (skips with the reason when absent)."""
+    return shared_file("peers", "dex_urdf", "robots", "hands", "shadow_hand",
+                       "shadow_hand_right.urdf")
+
+
+@pytest.fixture
+def stream(menagerie_shadow_path, landmarks_path, dex_urdf):
+    """Our model and our targets (alpha 0.2) on the real landmarks, computed once.
+
+    Every test that takes it builds a dex hand, so it also needs the dex-urdf files.
+    """
     return _stream(str(menagerie_shadow_path), str(landmarks_path), 0.2)
 
 
@@ -106,9 +117,9 @@ def _run(stream_key: tuple[str, str], method: str):
 @needs_dex
 def test_palm_frames_coincide_at_random_configurations(stream):
     robot, _ = stream
-    # Measured 0.10 mm (21 points x 20 random configurations, identity transform).
+    # Measured 0.100 mm (21 points x 20 random configurations, identity transform).
     residual = dex.frame_residual_mm(robot, samples=20)
-    assert residual < 0.5
+    assert residual < 0.15
 
 
 @needs_dex
@@ -163,7 +174,7 @@ def test_main_prints_a_table(stream, menagerie_shadow_path, landmarks_path, caps
 
 @needs_dex
 def test_the_stream_benchmark_runs_the_peers_beside_our_controllers(menagerie_shadow_path,
-                                                                   landmarks_path):
+                                                                   landmarks_path, dex_urdf):
     from qpretarget import bench_stream as bs
 
     stream = bs.record_stream(str(menagerie_shadow_path), frames=40,

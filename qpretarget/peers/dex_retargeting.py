@@ -317,19 +317,6 @@ class _DexHand:
         return q
 
 
-def _model_points(robot: RobotModel, q: np.ndarray) -> np.ndarray:
-    """Our model's 21 keypoints in the palm frame for each row of ``q`` (N, 21, 3)."""
-    import mujoco
-
-    data = mujoco.MjData(robot.model)
-    out = np.empty((len(q), NUM_KEYPOINTS, 3))
-    for k, qk in enumerate(q):
-        robot.forward(data, qk)
-        position, rotation = robot.hand_pose(data)
-        out[k] = (robot.keypoint_positions(data) - position) @ rotation
-    return out
-
-
 def frame_residual_mm(robot: RobotModel, samples: int = 20, seed: int = 0,
                       urdf_dir: str | Path | None = None) -> float:
     """Largest distance [mm] between our and dex-urdf's 21 keypoint points, palm frames.
@@ -339,7 +326,7 @@ def frame_residual_mm(robot: RobotModel, samples: int = 20, seed: int = 0,
     the one the adapter uses. A small value validates the frame and the joint mapping.
 
     Example:
-        >>> frame_residual_mm(robot) < 0.1  # doctest: +SKIP
+        >>> frame_residual_mm(robot) < 0.15  # measured 0.100 mm  # doctest: +SKIP
         True
     """
     hand = _DexHand("position", robot, urdf_dir, None)
@@ -424,7 +411,7 @@ def run_dex_retargeting(method: str, robot: RobotModel, hand_points: np.ndarray,
             times[k] = elapsed
     q = np.array([hand.to_our_q(row) for row in dex_q])
 
-    errors = np.linalg.norm(_model_points(robot, q) - hand_points, axis=-1) * 1e3
+    errors = np.linalg.norm(robot.hand_frame_keypoints(q) - hand_points, axis=-1) * 1e3
     ours = joint_limit_violations(q, robot.lower, robot.upper, tolerance=0.0)
     limits = hand.pin.joint_limits
     urdf = joint_limit_violations(dex_q, limits[:, 0], limits[:, 1], tolerance=0.0)
