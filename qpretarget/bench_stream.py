@@ -684,17 +684,17 @@ def plot_stream_rows(rows: Sequence[dict[str, Any]], path: str | Path,
     Example:
         >>> # plot_stream_rows(report.rows, "bench.png")
     """
+    from matplotlib import rcParams
     from matplotlib.lines import Line2D
     from matplotlib.ticker import ScalarFormatter
 
-    from .plots import _pyplot, _save
+    from .plots import new_figure, save_figure
 
-    plt = _pyplot()
     markers = "osD^vP*Xph<>"
     controllers = list(dict.fromkeys(row["controller"] for row in rows))
     solvers = list(dict.fromkeys(row["solver"] for row in rows))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    figure, axis = plt.subplots(figsize=(10, 5.5), dpi=110)
+    colours = rcParams["axes.prop_cycle"].by_key()["color"]
+    figure, axis = new_figure(10.0, 5.5)
     for row in rows:
         x, y = row["median_us"], row["tip_error_mm"]
         if not (np.isfinite(x) and np.isfinite(y)):
@@ -715,7 +715,7 @@ def plot_stream_rows(rows: Sequence[dict[str, Any]], path: str | Path,
     axis.set_ylabel("fingertip error [mm] (log)")
     axis.grid(True, which="both", alpha=0.3)
     axis.set_title(title or "controllers and solvers on one recorded stream")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def write_outputs(report: StreamReport, out: str | Path) -> list[Path]:

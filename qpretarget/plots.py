@@ -16,11 +16,10 @@ def plot_finger_errors(result: RetargetResult, path: str | Path, title: str | No
     Example:
         >>> # plot_finger_errors(RetargetResult.load("out.npz"), "errors.png")
     """
-    plt = _pyplot()
     valid = np.all(np.isfinite(result.desired[:, 1:]), axis=(1, 2))
     rows = np.nonzero(valid)[0][sample_indices(result.t[valid], ERROR_SAMPLE_RATE)]
     errors = point_errors(result.desired[rows], result.robot_points[rows])
-    figure, axis = plt.subplots(figsize=(8, 4.5), dpi=110)
+    figure, axis = new_figure()
     for finger, values in per_finger_errors(errors).items():
         axis.plot(result.t[rows] - result.t[0], values * 1e3, label=finger)
     axis.set_xlabel("time [s]")
@@ -29,24 +28,35 @@ def plot_finger_errors(result: RetargetResult, path: str | Path, title: str | No
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="upper right")
     axis.set_title(title or f"{result.settings.get('controller', '')} on {result.model}")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
-def _pyplot():
-    import matplotlib
+def new_figure(width: float = 8.0, height: float = 4.5):
+    """A figure and its axes, made without pyplot (so no GUI backend is touched).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Example:
+        >>> figure, axis = new_figure()
+        >>> axis.plot([0, 1], [1, 2])[0].get_xdata().tolist()
+        [0, 1]
+    """
+    from matplotlib.figure import Figure
 
-    return plt
+    figure = Figure(figsize=(width, height), dpi=110)
+    return figure, figure.subplots()
 
 
-def _save(figure, path: str | Path) -> Path:
+def save_figure(figure, path: str | Path) -> Path:
+    """Lay out ``figure`` and write it as a PNG at ``path`` (folders made as needed).
+
+    Example:
+        >>> import tempfile
+        >>> save_figure(new_figure()[0], Path(tempfile.mkdtemp()) / "empty.png").suffix
+        '.png'
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.tight_layout()
     figure.savefig(path)
-    _pyplot().close(figure)
     return path
 
 
@@ -60,8 +70,7 @@ def plot_point_errors_by_method(results: dict[str, RetargetResult], points: list
     Example:
         >>> # plot_point_errors_by_method({"qp-weighted": result}, [8], "fig9.png", "tip")
     """
-    plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(8, 4.5), dpi=110)
+    figure, axis = new_figure()
     for label, result in results.items():
         valid = np.all(np.isfinite(result.desired[:, points]), axis=(1, 2))
         rows = np.nonzero(valid)[0][sample_indices(result.t[valid], ERROR_SAMPLE_RATE)]
@@ -73,7 +82,7 @@ def plot_point_errors_by_method(results: dict[str, RetargetResult], points: list
     axis.grid(True, which="both", alpha=0.3)
     axis.legend(loc="upper right")
     axis.set_title(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_step_responses(curves: dict[str, tuple[np.ndarray, np.ndarray]], step_time: float,
@@ -88,8 +97,7 @@ def plot_step_responses(curves: dict[str, tuple[np.ndarray, np.ndarray]], step_t
         ...                     "a step").stat().st_size > 0
         True
     """
-    plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(8, 4.5), dpi=110)
+    figure, axis = new_figure()
     for label, (t, progress) in curves.items():
         axis.plot(t - step_time, progress, label=label)
     axis.axhline(0.5, color="grey", linestyle=":", linewidth=1)
@@ -99,4 +107,4 @@ def plot_step_responses(curves: dict[str, tuple[np.ndarray, np.ndarray]], step_t
     axis.grid(True, alpha=0.3)
     axis.legend(loc="lower right")
     axis.set_title(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
