@@ -37,7 +37,7 @@ import numpy as np
 from .control import Controller, make_controller
 from .control.qp import QPController, solve_mink_step
 from .control.solvers import installed_solvers
-from .keypoints import DIP_INDICES, FINGERS, TIP_INDICES
+from .keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
 from .models import RobotModel, load_model
 from .targets import Targets
 
@@ -48,8 +48,8 @@ BENCH_SOLVERS = ("daqp", "osqp", "proxqp", "quadprog")
 BLOCK_COLD_STEPS = 2
 #: The controllers measured, baseline first.
 BENCH_CONTROLLERS = ("mink-ik", "qp-weighted", "qp-hierarchy")
-TIPS = [TIP_INDICES[f] for f in FINGERS]
-TEN_POINTS = TIPS + [DIP_INDICES[f] for f in FINGERS]
+TIPS = list(TIP_POINTS)
+TEN_POINTS = list(TIP_AND_DIP_POINTS)
 
 
 def cpu_name() -> str:
@@ -63,12 +63,19 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def versions() -> dict[str, str]:
-    """Versions of the library and of the packages whose speed is measured."""
+def versions(extra: Sequence[str] = ()) -> dict[str, str]:
+    """Versions of the library, of the packages whose speed is measured, and of ``extra``.
+
+    Packages that are not installed are left out.
+
+    Example:
+        >>> "mujoco" in versions() and "no-such-package" not in versions(["no-such-package"])
+        True
+    """
     found = {}
     # ProxQP ships in the proxsuite package.
     for name in ("qpretarget", "mujoco", "mink", "qpsolvers", "numpy", *BENCH_SOLVERS,
-                 "proxsuite"):
+                 "proxsuite", *extra):
         try:
             found[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -76,11 +83,11 @@ def versions() -> dict[str, str]:
     return found
 
 
-def find_shared() -> Path | None:
+def find_shared(holding: str | Path = "models/shadow_hand/right_hand.xml") -> Path | None:
     """The read-only ``shared`` folder: $QPRETARGET_SHARED, else ``../shared``, else ``shared``.
 
-    Only a folder holding the real Shadow Hand (``models/shadow_hand/right_hand.xml``)
-    counts. Relative candidates are relative to the current directory.
+    Only a folder with the file ``holding`` in it counts (by default the real Shadow Hand).
+    Relative candidates are relative to the current directory.
 
     Example:
         >>> found = find_shared()
@@ -90,7 +97,7 @@ def find_shared() -> Path | None:
     import os
 
     for root in (os.environ.get("QPRETARGET_SHARED"), "../shared", "shared"):
-        if root and (Path(root) / "models/shadow_hand/right_hand.xml").is_file():
+        if root and (Path(root) / holding).is_file():
             return Path(root)
     return None
 

@@ -54,7 +54,6 @@ import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -438,7 +437,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
                     run.step_time[k] = np.nan
                 else:
                     run.frame_time[k] = run.step_time[k].sum()
-    cpu, found_versions = cpu_name(), _versions()
+    cpu, found_versions = cpu_name(), versions(["dex_retargeting"])
     rows = [_row(stream, name, solver, run, iterations, cpu, found_versions)
             for (name, solver), run in runs.items()]
     base = rows[keys.index(baseline)]
@@ -455,16 +454,6 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
     return StreamReport(rows, notes, stream_info, cpu, found_versions,
                         f"{baseline[0]}/{baseline[1]}", iterations,
                         time.perf_counter() - started_run)
-
-
-def _versions() -> dict[str, str]:
-    found = versions()
-    for name in ("dex_retargeting",):
-        try:
-            found[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return found
 
 
 def _row(stream: RecordedStream, name: str, solver: str, run: _Run, iterations: int,

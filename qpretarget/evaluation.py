@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import InputFileNotFound, InvalidParameter
-from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_INDICES
+from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_POINTS
 from .metrics import summarize
 from .models import RobotModel, load_model
 from .preprocess import Preprocessor
@@ -92,8 +92,8 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
 #: HPE period, so a lag is at most this.
 STEP_WINDOW_S = 4.0
 
-TIPS = [TIP_INDICES[f] for f in FINGERS]
-MOVING_TIPS = [TIP_INDICES[f] for f in FINGERS[1:]]  # the step moves all but the thumb
+TIPS = list(TIP_POINTS)
+MOVING_TIPS = list(TIP_POINTS[1:])  # the step moves all but the thumb
 
 
 @dataclass

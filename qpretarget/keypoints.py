@@ -48,6 +48,15 @@ TIP_INDICES: dict[str, int] = {f: chain[-1] for f, chain in FINGER_CHAINS.items(
 #: The secondary task point of each finger: the DIP joint (the IP joint for the thumb).
 DIP_INDICES: dict[str, int] = {f: chain[-2] for f, chain in FINGER_CHAINS.items()}
 
+#: Fingertips, in :data:`FINGERS` order (use ``list(...)`` to index an array with them).
+TIP_POINTS: tuple[int, ...] = tuple(TIP_INDICES[f] for f in FINGERS)
+
+#: DIP joints (thumb: IP), in finger order.
+DIP_POINTS: tuple[int, ...] = tuple(DIP_INDICES[f] for f in FINGERS)
+
+#: Fingertips then DIP joints: the ten task points.
+TIP_AND_DIP_POINTS: tuple[int, ...] = TIP_POINTS + DIP_POINTS
+
 #: Points that are rigid with the palm on both the human and the robot hand, used for the
 #: Umeyama fit of the hand pose (paper Sec. III-B): the wrist and the four finger MCPs.
 PALM_INDICES: tuple[int, ...] = (0, 5, 9, 13, 17)

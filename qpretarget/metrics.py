@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .exceptions import InvalidParameter
-from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_INDICES
+from .keypoints import DIP_POINTS, FINGER_CHAINS, FINGER_POINT_INDICES, TIP_POINTS
 from .results import RetargetResult
 
 #: The paper samples its errors at 10 Hz.
@@ -197,8 +197,7 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
     rows = np.nonzero(valid)[0][idx]
     errors = point_errors(result.desired[rows], result.robot_points[rows])
     fingers = per_finger_errors(errors)
-    tips = [TIP_INDICES[f] for f in FINGERS]
-    dips = [FINGER_CHAINS[f][-2] for f in FINGERS]
+    tips, dips = list(TIP_POINTS), list(DIP_POINTS)
     tail = errors[-max(1, len(errors) // 10):] if len(errors) else errors
 
     def mean_mm(values: np.ndarray) -> float:

@@ -21,7 +21,6 @@ import qpsolvers
 from scipy.spatial.transform import Rotation
 
 from qpretarget.control import make_controller
-from qpretarget.control.base import TIP_AND_DIP_POINTS, TIP_POINTS
 from qpretarget.control.qp import (
     HierarchicalQP,
     QPController,
@@ -37,7 +36,7 @@ from qpretarget.control.solvers import (
     QPResult,
 )
 from qpretarget.exceptions import SolverNotInstalled
-from qpretarget.keypoints import DIP_INDICES, FINGERS, TIP_INDICES
+from qpretarget.keypoints import DIP_INDICES, FINGERS, TIP_AND_DIP_POINTS, TIP_INDICES, TIP_POINTS
 from qpretarget.models import RobotModel, load_model
 from qpretarget.targets import Targets
 from qpretarget.tasks import (

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from ..exceptions import InvalidParameter, UnknownController
-from ..keypoints import DIP_INDICES, FINGERS, TIP_INDICES
+from ..keypoints import TIP_AND_DIP_POINTS
 from ..models import RobotModel
 from ..targets import Targets
 
@@ -24,12 +24,6 @@ from ..targets import Targets
 #: ``clik-augmented`` and ``clik-prioritized``; the QP controllers ``qp-weighted`` and
 #: ``qp-hierarchy``.
 CONTROLLERS: dict[str, type[Controller]] = {}
-
-#: Fingertips, in :data:`qpretarget.keypoints.FINGERS` order.
-TIP_POINTS: tuple[int, ...] = tuple(TIP_INDICES[f] for f in FINGERS)
-
-#: Fingertips then DIP joints (thumb: IP), in finger order.
-TIP_AND_DIP_POINTS: tuple[int, ...] = TIP_POINTS + tuple(DIP_INDICES[f] for f in FINGERS)
 
 ControllerType = TypeVar("ControllerType", bound="type[Controller]")
 

@@ -24,10 +24,10 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidParameter
-from ..keypoints import DIP_INDICES, FINGERS, TIP_INDICES
+from ..keypoints import DIP_INDICES, FINGERS, TIP_AND_DIP_POINTS, TIP_INDICES, TIP_POINTS
 from ..models import RobotModel
 from ..targets import Targets
-from .base import TIP_AND_DIP_POINTS, TIP_POINTS, Controller, register_controller
+from .base import Controller, register_controller
 from .pseudo_inverse import DEFAULT_LIMIT_EPS, JointLimitWeighting, prioritized_solution
 
 Task = tuple[np.ndarray, np.ndarray]

@@ -44,14 +44,14 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..bench import find_shared, versions
 from ..exceptions import InvalidParameter, PeerAssetsNotFound, PeerNotInstalled
-from ..keypoints import DIP_INDICES, FINGERS, NUM_KEYPOINTS, TIP_INDICES
+from ..keypoints import NUM_KEYPOINTS, TIP_AND_DIP_POINTS, TIP_POINTS
 from ..metrics import joint_limit_violations, joint_smoothness
 
 if TYPE_CHECKING:
@@ -65,6 +65,9 @@ DEX_CONFIGS: dict[str, str] = {
     "position": "offline/shadow_hand_right.yml",
     "vector": "teleop/shadow_hand_right.yml",
 }
+
+#: Packages whose versions a peer run reports, beside ours.
+PEER_PACKAGES = ("dex-retargeting", "torch", "pin", "nlopt")
 
 #: The command that installs the peer (the ``peers`` extra pins the same versions).
 PIP_COMMAND = "pip install dex-retargeting==0.5.0 torch==2.13.0 six"
@@ -88,8 +91,8 @@ DEX_KEYPOINT_LINKS: tuple[str, ...] = (
     "lfproximal", "lfmiddle", "lfdistal", "lftip",
 )
 
-_TIPS = [TIP_INDICES[f] for f in FINGERS]
-_POINTS = _TIPS + [DIP_INDICES[f] for f in FINGERS]
+_TIPS = list(TIP_POINTS)
+_POINTS = list(TIP_AND_DIP_POINTS)
 
 
 def dex_retargeting_available() -> str | None:
@@ -120,19 +123,13 @@ def _require_dex() -> None:
         raise PeerNotInstalled("dex-retargeting", reason.split(";")[0], PIP_COMMAND)
 
 
-def _candidate_shared_dirs() -> list[Path]:
-    # The same places the project looks for ../shared (tests/conftest.py, cli.py).
-    roots = [os.environ.get("QPRETARGET_SHARED"), "../shared", "shared",
-             str(Path(__file__).resolve().parents[3] / "shared")]
-    return [Path(root) for root in roots if root]
-
-
 def dex_urdf_dir(urdf_dir: str | Path | None = None) -> Path:
     """The folder the dex-retargeting configs resolve ``shadow_hand/...urdf`` against.
 
     Args:
-        urdf_dir: A folder to use; None to look in ``$QPRETARGET_SHARED``, ``../shared``,
-            ``shared`` and the folder beside the checkout, under ``peers/dex_urdf/robots/hands``.
+        urdf_dir: A folder to use; None to look in the shared folder
+            (:func:`qpretarget.bench.find_shared`: ``$QPRETARGET_SHARED``, ``../shared``,
+            ``shared``) under ``peers/dex_urdf/robots/hands``.
 
     Raises:
         PeerAssetsNotFound: No such folder holds ``shadow_hand/shadow_hand_right.urdf``.
@@ -141,14 +138,16 @@ def dex_urdf_dir(urdf_dir: str | Path | None = None) -> Path:
         >>> dex_urdf_dir().name  # doctest: +SKIP
         'hands'
     """
-    candidates = ([Path(urdf_dir)] if urdf_dir is not None
-                  else [root / URDF_DIR_IN_SHARED for root in _candidate_shared_dirs()])
-    for candidate in candidates:
-        if (candidate / SHADOW_URDF).is_file():
-            return candidate.resolve()
-    looked = ", ".join(str(c) for c in candidates)
+    if urdf_dir is not None:
+        candidate = Path(urdf_dir)
+    else:
+        shared = find_shared(URDF_DIR_IN_SHARED / SHADOW_URDF)
+        candidate = (shared / URDF_DIR_IN_SHARED) if shared else None
+    if candidate is not None and (candidate / SHADOW_URDF).is_file():
+        return candidate.resolve()
+    looked = candidate or "$QPRETARGET_SHARED, ../shared, shared"
     raise PeerAssetsNotFound(
-        f"The dex-urdf Shadow Hand ({SHADOW_URDF}) is in none of: {looked}. Set "
+        f"The dex-urdf Shadow Hand ({SHADOW_URDF}) is not in {looked}. Set "
         "QPRETARGET_SHARED to the shared folder or pass urdf_dir=.")
 
 
@@ -349,16 +348,6 @@ def frame_residual_mm(robot: RobotModel, samples: int = 20, seed: int = 0,
     return worst * 1e3
 
 
-def _versions() -> dict[str, str]:
-    found = {}
-    for name in ("dex-retargeting", "torch", "pin", "nlopt", "qpretarget", "mujoco"):
-        try:
-            found[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return found
-
-
 def run_dex_retargeting(method: str, robot: RobotModel, hand_points: np.ndarray,
                         warmup: int = 3, *, urdf_dir: str | Path | None = None,
                         overrides: Mapping[str, Any] | None = None) -> PeerRun:
@@ -436,7 +425,7 @@ def run_dex_retargeting(method: str, robot: RobotModel, hand_points: np.ndarray,
         "warmup_frames_untimed": int(min(warmup, frames)),
         "smoothness": "joint_smoothness over our finger joints [rad/frame^2]",
         "urdf_joint_limit_epsilon_rad": 1e-3,  # dex widens its bounds by this (set_joint_limit)
-        "versions": _versions(),
+        "versions": versions(PEER_PACKAGES),
     }
     return PeerRun(
         method=f"dex-{method}",
@@ -528,7 +517,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hand_points = hand_points[:args.frames]
     print(f"{len(hand_points)} target frames (alpha {args.alpha}), warm-up {args.warmup}; "
           f"model {Path(args.model).name}, hand frame {robot.hand_body!r}")
-    print("versions: " + ", ".join(f"{k} {v}" for k, v in _versions().items()))
+    found = versions(PEER_PACKAGES)
+    print("versions: " + ", ".join(f"{k} {v}" for k, v in found.items()))
     # Frame times depend on what else runs: print the load so a slow table can be read.
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
     print(f"cpus {os.cpu_count()}, load average {load} (1, 5, 15 min)")
