@@ -52,6 +52,9 @@ def _run(args: argparse.Namespace, hpe_t, keypoints, progress: bool | None):
                                             ("iterations", args.iterations),
                                             ("coupling", args.coupling)) if value is not None}
     filter_params = None
+    if args.filter != "one-euro" and (args.min_cutoff is not None or args.beta is not None):
+        raise InvalidParameter("--min-cutoff and --beta set the 1-euro filter: add "
+                               "--filter one-euro.")
     if args.filter == "one-euro":
         from .evaluation import one_euro_params
 

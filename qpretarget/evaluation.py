@@ -260,14 +260,26 @@ def make_retargeter(robot: RobotModel, method: str, alpha: float, control_rate: 
 
 
 def synthetic_trajectory(name: str, duration: float, seed: int) -> Trajectory:
-    """The slow or fast trajectory of a seed, with a wrist path for the arm to follow."""
+    """The slow or fast trajectory of a seed, with a wrist path for the arm to follow.
+
+    Example:
+        >>> synthetic_trajectory("fast", duration=2.0, seed=1).keypoints.shape[1:]
+        (21, 3)
+    """
     makers = {"slow": slow_trajectory, "fast": fast_trajectory}
     return makers[name](duration=duration, wrist_motion=True, seed=seed)
 
 
 def hpe_stream(trajectory: Trajectory, rate: float, config: EvalConfig,
                seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The trajectory as an HPE at ``rate`` Hz delivers it, with noise and timing jitter."""
+    """The trajectory as an HPE at ``rate`` Hz delivers it, with noise and timing jitter.
+
+    Example:
+        >>> motion = synthetic_trajectory("slow", duration=2.0, seed=0)
+        >>> hpe_t, frames = hpe_stream(motion, 5.0, EvalConfig.quick(), seed=0)
+        >>> len(hpe_t), frames.shape[1:]
+        (11, (21, 3))
+    """
     return sample_hpe(trajectory, rate=rate, noise_std=config.noise_std,
                       jitter=config.timing_jitter / rate, seed=seed)
 
@@ -801,7 +813,16 @@ def _number(value: float | None, digits: int = 2) -> str:
 
 def format_table_one(rows: list[dict[str, Any]], paper: bool = True,
                      key: str = "all_joints_mm") -> str:
-    """Table I as markdown: a line per (trajectory, HPE rate, method), a column per alpha."""
+    """Table I as markdown: a line per (trajectory, HPE rate, method), a column per alpha.
+
+    With ``paper``, the paper's own row follows ours where it has one.
+
+    Example:
+        >>> rows = [{"trajectory": "slow", "hpe_rate": 5.0, "alpha": 0.2, "method": "m",
+        ...          "all_joints_mm": 5.0}]
+        >>> print(format_table_one(rows).splitlines()[-1])
+        | slow | 5 Hz | paper (their data) | 17.54 |
+    """
     alphas = sorted({row["alpha"] for row in rows})
     header = "| trajectory | HPE | method | " + " | ".join(f"α={a:g}" for a in alphas) + " |"
     lines = [header, "|" + "---|" * (3 + len(alphas))]
@@ -844,7 +865,14 @@ def format_table_two(rows: list[dict[str, Any]], paper: bool = True) -> str:
 
 
 def format_lag_table(rows: list[dict[str, Any]]) -> str:
-    """Lag and jitter per filter, HPE rate and method, as markdown."""
+    """Lag and jitter per filter, HPE rate and method, as markdown.
+
+    Example:
+        >>> print(format_lag_table([{"hpe_rate": 5.0, "filter": "one-euro", "method": "m",
+        ...     "lag_s": 0.1, "jitter_mm": 2.0, "jitter_speed_mm_s": 9.0,
+        ...     "final_progress": 1.0}]).splitlines()[-1])
+        | 5 Hz | one-euro | m | 0.10 | 2.00 | 9.0 | 1.00 |
+    """
     header = ("| HPE | filter | method | lag s (median) | jitter mm (RMS) | jitter speed mm/s "
               "(RMS) | final progress |")
     lines = [header, "|---|---|---|---|---|---|---|"]

@@ -120,3 +120,11 @@ def test_one_euro_needs_an_alpha_below_one(tmp_path, capsys):
     assert main(["retarget", str(source), "-o", str(tmp_path / "o.npz"), "--filter",
                  "one-euro", "--alpha", "1", "--quiet"]) == 2
     assert "alpha" in capsys.readouterr().err
+
+
+def test_one_euro_settings_need_the_one_euro_filter(tmp_path, capsys):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=30.0)
+    source = write_keypoints(tmp_path / "input.npz", KeypointSequence(hpe_t, frames))
+    assert main(["retarget", str(source), "-o", str(tmp_path / "o.npz"), "--beta", "5",
+                 "--quiet"]) == 2
+    assert "--filter one-euro" in capsys.readouterr().err
