@@ -248,7 +248,7 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
                 violations[name] = int(np.count_nonzero((q_log[name] < robot.lower)
                                                         | (q_log[name] > robot.upper)))
                 for k in range(steps):
-                    reached = robot.hand_frame_keypoints(q_log[name][k])
+                    reached = built[name].reached_points(q_log[name][k])
                     wanted = stream[warmup + k].hand_points
                     error = np.linalg.norm(reached[TEN_POINTS] - wanted[TEN_POINTS], axis=1)
                     tip_error[name].append(error[:5].mean())

@@ -20,8 +20,10 @@ What is measured, per row:
 * ``ratio`` / ``p99_ratio``: the row's median (p99) frame time over the baseline's, the
   baseline being ``mink-ik`` with ``daqp`` (else the first installed solver) measured in the
   same run;
-* errors after each frame's steps, in the palm (hand) frame, of ``robot.hand_frame_keypoints(q)``
-  against the frame's ``hand_points``, averaged over the frames: ``tip_error_mm`` (the five
+* errors after each frame's steps, of the keypoints in the frame the row's controller
+  anchors its targets in (``Controller.reached_points``: the palm, or for ``point_frame``
+  "world" the palm's home pose) against the frame's ``hand_points``, averaged over the
+  frames: ``tip_error_mm`` (the five
   tips), ``points_error_mm`` (tips and DIPs), ``all_joints_error_mm`` (the 20 finger points
   1..20);
 * ``success_rate``: control steps without a failed solve over all steps (1 for CLIK, which
@@ -295,8 +297,12 @@ def _percentiles_us(samples: np.ndarray, which: Sequence[float]) -> list[float]:
 
 
 def point_error_columns(robot: RobotModel, q_frames: np.ndarray,
-                        hand_points: np.ndarray) -> dict[str, float]:
+                        hand_points: np.ndarray,
+                        reached: np.ndarray | None = None) -> dict[str, float]:
     """Mean errors [mm] of ``q_frames`` (N, nq) against ``hand_points`` (N, 21, 3), palm frame.
+
+    ``reached`` (N, 21, 3), when given, replaces the palm-frame keypoints of ``q_frames``
+    (e.g. a controller's ``reached_points``, in the frame its targets are anchored in).
 
     Keys ``tip_error_mm`` (5 tips), ``points_error_mm`` (tips and DIPs) and
     ``all_joints_error_mm`` (the 20 finger points 1..20), each a mean over the points and
@@ -308,7 +314,8 @@ def point_error_columns(robot: RobotModel, q_frames: np.ndarray,
         >>> point_error_columns(robot, q, robot.hand_frame_keypoints(q[0])[None])
         {'tip_error_mm': 0.0, 'points_error_mm': 0.0, 'all_joints_error_mm': 0.0}
     """
-    reached = robot.hand_frame_keypoints(q_frames)
+    if reached is None:
+        reached = robot.hand_frame_keypoints(q_frames)
     error = np.linalg.norm(reached - hand_points, axis=-1) * 1e3
     return {"tip_error_mm": float(error[:, TIPS].mean()),
             "points_error_mm": float(error[:, TEN_POINTS].mean()),
@@ -472,7 +479,9 @@ def _row(stream: RecordedStream, name: str, solver: str, run: _Run, iterations: 
         "iterations": stats["solver_iterations"] / steps if stats.get("solver_iterations")
         else None,
         "success_rate": (steps - run.failed_steps) / steps,
-        **point_error_columns(stream.robot, run.q_frames, stream.hand_points),
+        **point_error_columns(stream.robot, run.q_frames, stream.hand_points,
+                              run.controller.reached_points(run.q_frames)),
+        "point_frame": run.controller.point_frame,
         **_limit_columns(stream.robot, run.q_steps),
         "smoothness": joint_smoothness(run.q_frames, stream.robot.finger_joint_columns),
         "failed_solves": int(stats.get("failed_solves", 0)),

@@ -33,6 +33,10 @@ def _add_run_options(parser: argparse.ArgumentParser, model_default: str) -> Non
                         help="QP iterations per control step (qp-* and mink-ik; default 1)")
     parser.add_argument("--coupling", choices=["hard", "soft"], default=None,
                         help="J1/J2 coupling from the model's fixed tendons (qp-* controllers)")
+    parser.add_argument("--point-frame", choices=["auto", "hand", "world"], default=None,
+                        help="qp-* and mink-ik: anchor the finger targets at the palm as it "
+                        "is (hand) or at its home pose, so the wrist helps (world; auto: world "
+                        "on a hand without an arm)")
     parser.add_argument("--filter", choices=["lowpass", "one-euro"], default="lowpass",
                         help="keypoint filter: the paper's low-pass (eq. 2, --alpha) or the "
                         "1-euro filter (less lag, set for the HPE rate by one_euro_params)")
@@ -50,7 +54,9 @@ def _run(args: argparse.Namespace, hpe_t, keypoints, progress: bool | None):
 
     params = {key: value for key, value in (("solver", args.solver),
                                             ("iterations", args.iterations),
-                                            ("coupling", args.coupling)) if value is not None}
+                                            ("coupling", args.coupling),
+                                            ("point_frame", args.point_frame))
+              if value is not None}
     filter_params = None
     if args.filter != "one-euro" and (args.min_cutoff is not None or args.beta is not None):
         raise InvalidParameter("--min-cutoff and --beta set the 1-euro filter: add "

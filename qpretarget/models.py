@@ -352,12 +352,47 @@ class RobotModel:
             >>> robot.hand_frame_keypoints(np.stack([robot.initial_q()] * 2)).shape
             (2, 21, 3)
         """
+        return self._keypoints_in(q, fixed_frame=None)
+
+    def home_hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) [m] and rotation (3, 3) of the hand frame at ``initial_q()``.
+
+        On a hand without an arm this frame is fixed to the base (the forearm): targets
+        given in it are world targets that the wrist joints can help to reach.
+
+        Example:
+            >>> robot = load_model("shadow_hand")
+            >>> position, rotation = robot.home_hand_pose()
+            >>> position.shape, bool(np.allclose(rotation @ rotation.T, np.eye(3)))
+            ((3,), True)
+        """
+        data = mujoco.MjData(self.model)
+        self.forward(data, self.initial_q())
+        return self.hand_pose(data)
+
+    def home_frame_keypoints(self, q: np.ndarray | None = None) -> np.ndarray:
+        """Robot keypoints [m] at ``q`` in the fixed frame :meth:`home_hand_pose`.
+
+        Equal to :meth:`hand_frame_keypoints` while the palm is at its home pose; when the
+        wrist (or arm) has moved, these are where the keypoints are relative to the base.
+        Shapes as in :meth:`hand_frame_keypoints`.
+
+        Example:
+            >>> robot = load_model("shadow_hand")
+            >>> bool(np.allclose(robot.home_frame_keypoints(), robot.hand_frame_keypoints()))
+            True
+        """
+        return self._keypoints_in(q, fixed_frame=self.home_hand_pose())
+
+    def _keypoints_in(self, q: np.ndarray | None,
+                      fixed_frame: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+        """Keypoints in the palm frame at each q, or in ``fixed_frame`` when given."""
         data = mujoco.MjData(self.model)
         q = self.initial_q() if q is None else np.asarray(q, dtype=float)
         out = np.empty(q.shape[:-1] + (len(self.sites), 3))
         for index in np.ndindex(q.shape[:-1]):
             self.forward(data, q[index])
-            position, rotation = self.hand_pose(data)
+            position, rotation = fixed_frame or self.hand_pose(data)
             out[index] = (self.keypoint_positions(data) - position) @ rotation
         return out
 

@@ -187,6 +187,7 @@ class Retargeter:
             iterator = tqdm(iterator, desc="retarget", unit="step",
                             disable=None if progress is None else False)
         data = self._data
+        world_targets = self.controller.point_frame == "world"
         for k in iterator:
             while next_reading < len(delivered_t) and delivered_t[next_reading] <= times[k] + 1e-9:
                 self.update(delivered[next_reading], float(delivered_t[next_reading]))
@@ -204,10 +205,14 @@ class Retargeter:
                 if self.targets.has_palm_pose:
                     palm_target_log[k, 0] = self.targets.palm_position
                     palm_target_log[k, 1:] = self.targets.palm_rotation
-                desired_log[k] = position + self.targets.hand_points @ rotation.T
+                # The frame the controller places the hand-frame targets in: the palm as
+                # it is, or (point_frame "world") the palm's home pose.
+                origin, axes = (self.controller.target_frame(data) if world_targets
+                                else (position, rotation))
+                desired_log[k] = origin + self.targets.hand_points @ axes.T
                 targets_log[k, tracked] = desired_log[k, tracked]
                 if self.preprocessor.last_unfiltered is not None:
-                    unfiltered_log[k] = position + self.preprocessor.last_unfiltered @ rotation.T
+                    unfiltered_log[k] = origin + self.preprocessor.last_unfiltered @ axes.T
         site_names = [site.site or f"{site.body}+{np.round(site.offset, 5).tolist()}"
                       for site in self.robot.sites]
         settings = dict(self.settings, hpe_rate=hpe_rate, duration=end - t0,

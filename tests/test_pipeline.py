@@ -199,3 +199,24 @@ def test_real_landmarks_with_every_clik_controller(landmarks_path):
         summary = summarize(result)
         assert summary.joint_limit_violations == 0
         assert np.isfinite(summary.fingertips_mm) and summary.fingertips_mm < 15.0
+
+
+@pytest.mark.parametrize("frame", ["hand", "world"])
+def test_desired_points_sit_in_the_frame_the_controller_anchors_its_targets_in(hand, frame):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=10.0, seed=2)
+    retargeter = Retargeter(hand, controller="qp-weighted", point_frame=frame)
+    result = retargeter.run(hpe_t, frames)
+    position, rotation = hand.home_hand_pose()
+    palm = result.extra["palm_pose"]
+    last = retargeter.targets.hand_points
+    anchor_position, anchor_rotation = ((position, rotation) if frame == "world"
+                                        else (palm[-1, 0], palm[-1, 1:]))
+    np.testing.assert_allclose(result.desired[-1], anchor_position + last @ anchor_rotation.T,
+                               atol=1e-12)
+    wrist = np.abs(result.q[:, hand.arm_qpos] - hand.initial_q()[hand.arm_qpos]).max()
+    assert (wrist > 1e-6) == (frame == "world")
+    # The file's errors are the distances the controller minimises, in that frame.
+    reached = retargeter.controller.reached_points(result.q[-1])
+    np.testing.assert_allclose(np.linalg.norm(result.robot_points[-1] - result.desired[-1],
+                                              axis=1),
+                               np.linalg.norm(reached - last, axis=1), atol=1e-9)

@@ -35,7 +35,7 @@ from qpretarget.control.solvers import (
     QPBackend,
     QPResult,
 )
-from qpretarget.exceptions import SolverNotInstalled
+from qpretarget.exceptions import InvalidParameter, SolverNotInstalled
 from qpretarget.keypoints import DIP_INDICES, FINGERS, TIP_AND_DIP_POINTS, TIP_INDICES, TIP_POINTS
 from qpretarget.models import RobotModel, load_model
 from qpretarget.targets import Targets
@@ -66,12 +66,14 @@ DIPS = [DIP_INDICES[f] for f in FINGERS]
 
 #: The problems of the mink comparison: model and coupling (ur10 cases carry a palm pose).
 PROBLEMS = {
-    "hand": ("shadow_hand", None),
-    "hand-hard": ("shadow_hand", "hard"),
-    "hand-soft": ("shadow_hand", "soft"),
-    "ur10": ("shadow_ur10", None),
-    "ur10-hard": ("shadow_ur10", "hard"),
-    "ur10-soft": ("shadow_ur10", "soft"),
+    # model, coupling, point_frame ("auto" is "world" on the hand and "hand" on the arm)
+    "hand": ("shadow_hand", None, "auto"),
+    "hand-frame": ("shadow_hand", None, "hand"),
+    "hand-hard": ("shadow_hand", "hard", "auto"),
+    "hand-soft": ("shadow_hand", "soft", "auto"),
+    "ur10": ("shadow_ur10", None, "auto"),
+    "ur10-hard": ("shadow_ur10", "hard", "auto"),
+    "ur10-soft": ("shadow_ur10", "soft", "auto"),
 }
 
 
@@ -108,12 +110,14 @@ BEHAVIOUR: dict[str, Behaviour] = {
     "daqp": Behaviour(True, dict.fromkeys(PROBLEMS, 1e-6), 0, 1e-7, (2000, 300)),
     "quadprog": Behaviour(True, dict.fromkeys(PROBLEMS, 1e-6), 0, 1e-7, (2000, 300)),
     # Our defaults (eps 1e-10, polishing with 50 refinement steps). On these 20 cases
-    # per problem: <= 2.6e-10, one failed solve (hand-soft); hierarchy 4.1e-9. Over 100
+    # per problem: <= 2.6e-10, three failed solves (hand-soft: one with the hand-frame
+    # tasks, three once the world-frame tasks give the wrist columns); hierarchy 4.1e-9. Over 100
     # cases per problem: hand 7.7e-7, hand-hard 2e-12, hand-soft 2.2e-4, ur10 8e-5,
     # ur10-hard one failed solve, ur10-soft 3.3e-4. So OSQP does not hold 1e-6 once the
     # soft coupling (cost 1 on rad) or the arm widen H's spectrum; the bounds say so.
-    "osqp": Behaviour(False, {"hand": 1e-6, "hand-hard": 1e-6, "hand-soft": 1e-3,
-                              "ur10": 1e-3, "ur10-hard": 1e-3, "ur10-soft": 1e-3}, 1,
+    "osqp": Behaviour(False, {"hand": 1e-6, "hand-frame": 1e-6, "hand-hard": 1e-6,
+                              "hand-soft": 1e-3,
+                              "ur10": 1e-3, "ur10-hard": 1e-3, "ur10-soft": 1e-3}, 3,
                       1e-7, (150, 50)),
     # Our defaults (eps_abs 1e-9). Here: hand 9e-6, hand-hard 2e-6, the others 2e-3
     # (4e-3 over 100 cases): ProxQP does not hold 1e-6. Hierarchy 2.5e-9.
@@ -185,8 +189,8 @@ def test_every_controller_takes_every_installed_solver(solver: str, name: str,
     for _ in range(5):
         q = controller.step(q, Targets(goal), DT)
     assert np.all(np.isfinite(q)) and np.all((q >= robot.lower) & (q <= robot.upper))
-    before = np.linalg.norm(robot.hand_frame_keypoints(q0)[TIPS] - goal[TIPS])
-    after = np.linalg.norm(robot.hand_frame_keypoints(q)[TIPS] - goal[TIPS])
+    before = np.linalg.norm(controller.reached_points(q0)[TIPS] - goal[TIPS])
+    after = np.linalg.norm(controller.reached_points(q)[TIPS] - goal[TIPS])
     assert after < 0.1 * before
     assert controller.stats["failed_solves"] == 0
 
@@ -207,9 +211,9 @@ def test_weighted_equals_mink_solve_ik(solver: str, problem: str) -> None:
     """
     known = behaviour(solver)
     reference_solver = solver if known.exact else exact_reference()
-    model, coupling = PROBLEMS[problem]
+    model, coupling, frame = PROBLEMS[problem]
     robot = robot_named(model)
-    controller = WeightedQP(robot, solver=solver, coupling=coupling)
+    controller = WeightedQP(robot, solver=solver, coupling=coupling, point_frame=frame)
     rng = np.random.default_rng(sorted(PROBLEMS).index(problem))
     errors, failures = [], 0
     for _ in range(20):
@@ -243,10 +247,12 @@ def test_mink_problem_lists_the_tasks_of_the_qp() -> None:
 
 
 @pytest.mark.parametrize("solver", EXACT or ["daqp"])
-@pytest.mark.parametrize("model, coupling", [("shadow_hand", None), ("shadow_hand", "hard"),
-                                             ("shadow_ur10", None)])
+@pytest.mark.parametrize("model, coupling, frame", [("shadow_hand", None, "auto"),
+                                                    ("shadow_hand", None, "hand"),
+                                                    ("shadow_hand", "hard", "auto"),
+                                                    ("shadow_ur10", None, "auto")])
 def test_mink_ik_gives_the_weighted_trajectory(solver: str, model: str,
-                                               coupling: str | None) -> None:
+                                               coupling: str | None, frame: str) -> None:
     """50 closed-loop steps of mink-ik and qp-weighted: the same trajectory to 1e-6.
 
     Each runs on its own output. Differences are relative to the largest step and to the
@@ -254,8 +260,10 @@ def test_mink_ik_gives_the_weighted_trajectory(solver: str, model: str,
     """
     behaviour(solver)
     robot = robot_named(model)
-    weighted = make_controller("qp-weighted", robot, solver=solver, coupling=coupling)
-    reference = make_controller("mink-ik", robot, solver=solver, coupling=coupling)
+    weighted = make_controller("qp-weighted", robot, solver=solver, coupling=coupling,
+                               point_frame=frame)
+    reference = make_controller("mink-ik", robot, solver=solver, coupling=coupling,
+                                point_frame=frame)
     rng = np.random.default_rng(5)
     start = robot.initial_q()
     goal = np.clip(start + rng.normal(0.0, 0.3, robot.nq), robot.lower, robot.upper)
@@ -293,7 +301,7 @@ def level_residual(robot: RobotModel, tasks: list, q: np.ndarray, targets: Targe
         if isinstance(task, PalmPoseTask):
             task.set_target(targets.palm_position, targets.palm_rotation)
         else:
-            task.set_target(targets.hand_points[task.keypoint])
+            task.set_target(task_target(robot, task, targets))
         error = task.compute_error(configuration)
         jacobian = task.compute_jacobian(configuration)
         residual.append(task.cost * (jacobian @ dq + task.gain * error))
@@ -301,9 +309,19 @@ def level_residual(robot: RobotModel, tasks: list, q: np.ndarray, targets: Targe
     return _stack(residual), _stack(scale)
 
 
-def level1_tasks(robot: RobotModel, palm: bool) -> list:
+def task_target(robot: RobotModel, task: FingertipTask, targets: Targets) -> np.ndarray:
+    """The task's target from hand-frame targets: as given, or (world task) placed at the
+    palm's home pose, as a controller with point_frame="world" does."""
+    point = targets.hand_points[task.keypoint]
+    if task.frame == "world":
+        position, rotation = robot.home_hand_pose()
+        return position + rotation @ point
+    return point
+
+
+def level1_tasks(robot: RobotModel, palm: bool, frame: str = "hand") -> list:
     """The fingertips at the controller's default cost 1 (+ the palm pose, costs 1 / 0.5)."""
-    tasks: list = [FingertipTask(robot, finger, cost=1.0) for finger in FINGERS]
+    tasks: list = [FingertipTask(robot, finger, cost=1.0, frame=frame) for finger in FINGERS]
     if palm:
         tasks.append(PalmPoseTask(robot, position_cost=1.0, orientation_cost=0.5))
     return tasks
@@ -334,10 +352,12 @@ VARIANTS = {
 }
 
 
-@pytest.mark.parametrize("model, count", [("shadow_hand", 60), ("shadow_ur10", 15)])
+@pytest.mark.parametrize("model, count, frame", [("shadow_hand", 60, "hand"),
+                                                ("shadow_hand", 60, "world"),
+                                                ("shadow_ur10", 15, "hand")])
 @pytest.mark.parametrize("solver", ALL_KNOWN)
 def test_lower_levels_never_change_the_level_1_residual(solver: str, model: str,
-                                                        count: int) -> None:
+                                                        count: int, frame: str) -> None:
     """The defining property of qp-hierarchy, on a seeded sweep.
 
     For random q and targets, one iteration is solved; then the lower levels change (other
@@ -347,12 +367,12 @@ def test_lower_levels_never_change_the_level_1_residual(solver: str, model: str,
     """
     known = behaviour(solver)
     robot = robot_named(model)
-    base = HierarchicalQP(robot, solver=solver)
-    variants = {name: HierarchicalQP(robot, solver=solver, **params)
+    base = HierarchicalQP(robot, solver=solver, point_frame=frame)
+    variants = {name: HierarchicalQP(robot, solver=solver, point_frame=frame, **params)
                 for name, params in VARIANTS.items()}
     worst, worst_case = 0.0, ""
     for index, (q, targets, rng) in enumerate(hierarchy_cases(robot, count, seed=11)):
-        tasks = level1_tasks(robot, targets.has_palm_pose)
+        tasks = level1_tasks(robot, targets.has_palm_pose, frame)
         reference, scale = level_residual(robot, tasks, q, targets, quiet_step(base, q, targets))
         residuals = {name: level_residual(robot, tasks, q, targets,
                                           quiet_step(controller, q, targets))[0]
@@ -376,17 +396,19 @@ def test_lower_levels_never_change_the_level_1_residual(solver: str, model: str,
     assert worst <= known.hierarchy_rtol, f"{worst:.2e} at {worst_case}"
 
 
+@pytest.mark.parametrize("frame", ["hand", "world"])
 @pytest.mark.parametrize("solver", EXACT or ["daqp"])
-def test_level_1_is_optimal_and_dips_improve_on_tips_only(solver: str) -> None:
+def test_level_1_is_optimal_and_dips_improve_on_tips_only(solver: str, frame: str) -> None:
     """Level 1 reaches the optimum of the tip task alone (computed with qpsolvers from the
-    independent Jacobians); within it, the DIP residual is never above the tip-only
-    solution's and is lower in most cases."""
+    independent Jacobians, with the controller's step damping); within it, the DIP residual
+    is never above the tip-only solution's and is lower in most cases."""
     behaviour(solver)
     robot = robot_named("shadow_hand")
-    hierarchy = HierarchicalQP(robot, solver=solver)
-    tips_only = HierarchicalQP(robot, solver=solver, dip_cost=0.0, posture_cost=0.0)
-    tips = level1_tasks(robot, palm=False)
-    dips = [DipTask(robot, finger, cost=0.1) for finger in FINGERS]
+    hierarchy = HierarchicalQP(robot, solver=solver, point_frame=frame)
+    tips_only = HierarchicalQP(robot, solver=solver, dip_cost=0.0, posture_cost=0.0,
+                               point_frame=frame)
+    tips = level1_tasks(robot, palm=False, frame=frame)
+    dips = [DipTask(robot, finger, cost=0.1, frame=frame) for finger in FINGERS]
     lowered = 0
     cases = list(hierarchy_cases(robot, 30, seed=12))
     for q, targets, _ in cases:
@@ -396,16 +418,15 @@ def test_level_1_is_optimal_and_dips_improve_on_tips_only(solver: str) -> None:
         # The independent optimum of level 1 alone, box bounds as the controller's.
         configuration = mink.Configuration(robot.model, q)
         for task in tips:
-            task.set_target(targets.hand_points[task.keypoint])
+            task.set_target(task_target(robot, task, targets))
         J = np.vstack([task.compute_jacobian(configuration) for task in tips])
         e = np.concatenate([task.compute_error(configuration) for task in tips])
-        H = J.T @ J + 1e-9 * np.eye(robot.nq)
+        H = J.T @ J + hierarchy.damping * np.eye(robot.nq)
         scale = 1.0 / np.abs(H).max()
         optimum = qpsolvers.solve_qp(scale * H, scale * (J.T @ e), lb=0.95 * (robot.lower - q),
                                      ub=0.95 * (robot.upper - q), solver=solver)
         best = float(np.linalg.norm(J @ optimum + e))
-        # The reference's damping (1e-9, for quadprog) leaves it up to 4e-7 m above the
-        # controller's residual; the controller may not be worse than it.
+        # The same damped problem as level 1's: the controller may not be worse than it.
         assert tip_residual <= best + 1e-7 * tip_scale
         dip_residual, dip_scale = level_residual(robot, dips, q, targets, dq)
         dip_tips_only, _ = level_residual(robot, dips, q, targets, dq_tips)
@@ -647,7 +668,10 @@ def _workspace(backend: QPBackend):
 def test_solver_workspaces_live_across_control_steps(solver: str, name: str) -> None:
     behaviour(solver)
     robot = robot_named("shadow_hand")
-    controller = make_controller(name, robot, solver=solver)
+    # In the hand frame the tip and DIP rows leave the posture level room (rank 22 < 24), so
+    # all three levels solve; in the world frame the wrist columns make them span all 24
+    # joints and the posture level is skipped.
+    controller = make_controller(name, robot, solver=solver, point_frame="hand")
     trajectory = smooth_trajectory(robot, seed=0)
     q = trajectory(0.0)
     q = controller.step(q, Targets(robot.hand_frame_keypoints(trajectory(DT))), DT)
@@ -694,7 +718,7 @@ def track(controller: QPController, seconds: float, settle: float, seed: int = 0
         assert np.all(q_target < robot.upper - 0.2 * span)
         goal = robot.hand_frame_keypoints(q_target)
         q = controller.step(q, Targets(goal), DT)
-        errors.append(np.linalg.norm(robot.hand_frame_keypoints(q)[TEN] - goal[TEN], axis=1))
+        errors.append(np.linalg.norm(controller.reached_points(q)[TEN] - goal[TEN], axis=1))
     return np.array(errors)[int(round(settle / DT)):]
 
 
@@ -777,8 +801,16 @@ def test_soft_coupling_stays_small_and_none_drifts() -> None:
 
 
 # --- collision avoidance ----------------------------------------------------------------------
+#: How far below the margin the closest pair may come, per point frame [m]. The limit is
+#: linearised per step; the world frame's first steps also swing the wrist, so its
+#: transient dips deeper. Measured: hand 1.997 mm, world 1.836 mm (at step 7; it then
+#: settles at 1.957 mm), margin 2 mm.
+COLLISION_TOLERANCE = {"hand": 1e-4, "world": 2.5e-4}
+
+
+@pytest.mark.parametrize("frame", sorted(COLLISION_TOLERANCE))
 @pytest.mark.parametrize("solver", ["daqp", "quadprog"])
-def test_closest_fingertips_driven_together_keep_the_margin(solver: str) -> None:
+def test_closest_fingertips_driven_together_keep_the_margin(solver: str, frame: str) -> None:
     behaviour(solver)
     robot = robot_named("shadow_hand")
     home = robot.hand_frame_keypoints()
@@ -789,7 +821,8 @@ def test_closest_fingertips_driven_together_keep_the_margin(solver: str) -> None
         home[TIP_INDICES[first]] + home[TIP_INDICES[second]])
 
     def closest(collision: bool) -> float:
-        controller = make_controller("qp-weighted", robot, solver=solver, collision=collision)
+        controller = make_controller("qp-weighted", robot, solver=solver, collision=collision,
+                                     point_frame=frame)
         pairs = (controller.extra_limits[0].geom_id_pairs if collision
                  else controller.__class__(robot, collision=True).extra_limits[0].geom_id_pairs)
         data, fromto = mujoco.MjData(robot.model), np.zeros(6)
@@ -804,5 +837,150 @@ def test_closest_fingertips_driven_together_keep_the_margin(solver: str) -> None
     margin = 0.002  # FingerCollisionLimit's default
     kept = closest(True)
     print(f"{first}-{second}: closest {kept * 1e3:.3f} mm with collision=True")
-    assert kept >= margin - 1e-4  # measured 1.937 mm
+    assert kept >= margin - COLLISION_TOLERANCE[frame]
     assert closest(False) < margin, "without the limit the fingers must come closer"
+
+
+# --- point frames: hand (the palm as it is) or world (the palm's home pose) -----------------
+def test_point_frame_auto_is_world_on_a_fixed_hand_and_hand_on_the_arm() -> None:
+    assert make_controller("qp-weighted", robot_named("shadow_hand")).point_frame == "world"
+    assert make_controller("qp-hierarchy", robot_named("shadow_ur10")).point_frame == "hand"
+    assert make_controller("clik-single", robot_named("shadow_hand")).point_frame == "hand"
+    with pytest.raises(InvalidParameter, match="has an arm"):
+        make_controller("qp-weighted", robot_named("shadow_ur10"), point_frame="world")
+    with pytest.raises(InvalidParameter, match="point_frame must be one of"):
+        make_controller("qp-weighted", robot_named("shadow_hand"), point_frame="palm")
+
+
+def wrist_needed_case(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """A goal whose fingertips, seen from the palm's home pose, need the wrist turned: the
+    points are the goal's keypoints in the home frame, with the wrist 0.3 rad off home."""
+    goal = robot.initial_q()
+    goal[robot.arm_dofs] += np.array([0.3, -0.3])[: len(robot.arm_dofs)]
+    goal = np.clip(goal, robot.lower, robot.upper)
+    return goal, robot.home_frame_keypoints(goal)
+
+
+@pytest.mark.parametrize("name", ["qp-weighted", "qp-hierarchy", "mink-ik"])
+def test_world_frame_turns_the_wrist_for_the_fingertips(name: str) -> None:
+    robot = robot_named("shadow_hand")
+    goal, points = wrist_needed_case(robot)
+    errors = {}
+    for frame in ("hand", "world"):
+        controller = make_controller(name, robot, solver=exact_reference(), point_frame=frame,
+                                     posture_cost=0.0)
+        q = robot.initial_q()
+        for _ in range(30):
+            q = controller.step(q, Targets(points), DT)
+        errors[frame] = np.linalg.norm(controller.reached_points(q)[TIPS] - points[TIPS],
+                                       axis=1).max()
+        wrist_moved = np.abs(q[robot.arm_dofs] - robot.initial_q()[robot.arm_dofs]).max()
+        assert (wrist_moved > 0.05) == (frame == "world")
+    print(f"{name}: worst tip error hand frame {errors['hand'] * 1e3:.2f} mm, world frame "
+          f"{errors['world'] * 1e3:.4f} mm")
+    assert errors["world"] < 1e-4
+    assert errors["hand"] > 5e-3  # fingers alone cannot make up for a wrist 0.3 rad off
+
+
+def test_world_frame_targets_sit_at_the_home_palm_pose() -> None:
+    robot = robot_named("shadow_hand")
+    controller = make_controller("qp-weighted", robot)
+    goal, points = wrist_needed_case(robot)
+    position, rotation = robot.home_hand_pose()
+    controller.set_task_targets(Targets(points))
+    for task in controller.tip_tasks:
+        np.testing.assert_allclose(task.target, position + rotation @ points[task.keypoint])
+    data = mujoco.MjData(robot.model)
+    robot.forward(data, goal)
+    frame_position, frame_rotation = controller.target_frame(data)
+    np.testing.assert_array_equal(frame_position, position)
+    np.testing.assert_array_equal(frame_rotation, rotation)
+    # Where the palm is at home, both frames give the same keypoints.
+    np.testing.assert_allclose(controller.reached_points(robot.initial_q()),
+                               robot.hand_frame_keypoints(), atol=1e-12)
+
+
+class DependentRowsFail(QPBackend):
+    """DAQP, except that equality rows that are linearly dependent make it fail."""
+
+    def __init__(self) -> None:
+        self.inner = DaqpBackend()
+        self.refused = 0
+
+    def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult:
+        if A is not None and np.linalg.matrix_rank(A) < A.shape[0]:
+            self.refused += 1
+            return QPResult(None, False, status="dependent rows refused")
+        return self.inner.solve(H, c, lower, upper, A, b, G, h)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def test_a_lower_level_that_fails_on_dependent_rows_is_solved_on_a_basis() -> None:
+    robot = robot_named("shadow_hand")
+    controller = HierarchicalQP(robot, solver="daqp")
+    reference = HierarchicalQP(robot, solver="quadprog")
+    controller.level_backends = [DependentRowsFail(), DependentRowsFail()]
+    q, targets = random_case(robot, np.random.default_rng(3))
+    dq = quiet_step(controller, q, targets)
+    refused = sum(backend.refused for backend in controller.level_backends)
+    assert refused >= 1 and controller.stats["basis_retries"] == refused
+    assert controller.stats["failed_solves"] == 0
+    np.testing.assert_allclose(dq, quiet_step(reference, q, targets), atol=1e-7)
+
+
+# --- the direct DAQP path gives the general path's steps ------------------------------------
+@pytest.mark.parametrize("iterations", [1, 3])
+@pytest.mark.parametrize("frame", ["hand", "world"])
+@pytest.mark.parametrize("cls", [WeightedQP, HierarchicalQP])
+def test_the_direct_path_takes_the_general_paths_steps(cls, frame: str,
+                                                       iterations: int) -> None:
+    """The hot path (DAQP called directly, world rows) against the general one, on random
+    cases and a closed loop: the same next q to 1e-8 of the step, the same counters."""
+    behaviour("daqp")
+    robot = robot_named("shadow_hand")
+    direct = cls(robot, solver="daqp", point_frame=frame, iterations=iterations)
+    general = cls(robot, solver="daqp", point_frame=frame, iterations=iterations)
+    general._direct = None
+    assert direct._direct is not None
+    rng = np.random.default_rng(21)
+    worst = 0.0
+    q_direct = q_general = robot.initial_q()
+    for _ in range(60):
+        q, targets = random_case(robot, rng)
+        stepped = general.step(q, targets, DT)
+        worst = max(worst, np.abs(direct.step(q, targets, DT) - stepped).max()
+                    / max(np.abs(stepped - q).max(), 1e-12))
+        q_direct, q_general = direct.step(q_direct, targets, DT), general.step(q_general,
+                                                                              targets, DT)
+    print(f"{cls.name} {frame} x{iterations}: worst relative difference {worst:.1e}, "
+          f"closed loop {np.abs(q_direct - q_general).max():.1e} rad")
+    assert worst <= 1e-8
+    # In the closed loop the hierarchy's world-frame levels (30 kept rows on 24 joints)
+    # amplify rounding: measured 2.4e-7 rad after 60 steps, and a rounding-level excess
+    # over a bound that one path counts as a projection and the other does not.
+    np.testing.assert_allclose(q_direct, q_general, atol=1e-6)
+    projected = "projected_solves"
+    assert abs(direct.stats[projected] - general.stats[projected]) <= 1
+    assert ({k: v for k, v in direct.stats.items() if k != projected}
+            == {k: v for k, v in general.stats.items() if k != projected})
+
+
+def test_the_direct_path_is_left_where_it_does_not_apply() -> None:
+    hand, arm = robot_named("shadow_hand"), robot_named("shadow_ur10")
+    assert WeightedQP(hand)._direct is not None
+    for params in ({"solver": "quadprog"}, {"coupling": "hard"}, {"lm_damping": 1e-3},
+                   {"max_velocity": 3.0}, {"collision": True}):
+        assert WeightedQP(hand, **params)._direct is None, params
+    assert HierarchicalQP(hand, solver="osqp")._direct is None
+    # With an arm the targets carry the palm pose, which the general path takes.
+    controller = WeightedQP(arm)
+    q, targets = random_case(arm, np.random.default_rng(2))
+    reference = WeightedQP(arm)
+    reference._direct = None
+    np.testing.assert_array_equal(controller.step(q, targets, DT),
+                                  reference.step(q, targets, DT))
+    # Bad input still gets the general path's errors.
+    with pytest.raises(InvalidParameter, match="NaN"):
+        WeightedQP(hand).step(np.full(hand.nq, np.nan), Targets(hand.hand_frame_keypoints()), DT)

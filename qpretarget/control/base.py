@@ -74,6 +74,45 @@ class Controller(abc.ABC):
         """Keypoint indices (MediaPipe order) whose targets this controller drives."""
         return TIP_AND_DIP_POINTS
 
+    #: Where the finger-point targets (given in the hand frame) are anchored: ``"hand"``,
+    #: the palm where it is now (the arm and wrist cannot move a finger point relative to
+    #: it), or ``"world"``, the palm's home pose fixed to the base, so the wrist helps too.
+    point_frame: str = "hand"
+
+    def target_frame(self, data: Any) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) and rotation (3, 3) of the frame the point targets are in.
+
+        Args:
+            data: ``mujoco.MjData`` with the kinematics of the current configuration.
+
+        Example:
+            >>> import mujoco
+            >>> from qpretarget.models import load_model
+            >>> robot = load_model("shadow_hand")
+            >>> data = mujoco.MjData(robot.model)
+            >>> robot.forward(data, robot.initial_q())
+            >>> controller = make_controller("clik-single", robot)
+            >>> position, rotation = controller.target_frame(data)
+            >>> bool(np.allclose(position, robot.hand_pose(data)[0]))
+            True
+        """
+        return self.robot.hand_pose(data)
+
+    def reached_points(self, q: np.ndarray) -> np.ndarray:
+        """The robot's 21 keypoints at ``q`` (nq,) or (N, nq) in the frame of the targets.
+
+        Compare them with ``Targets.hand_points`` to get this controller's tracking error.
+
+        Example:
+            >>> from qpretarget.models import load_model
+            >>> robot = load_model("shadow_hand")
+            >>> make_controller("clik-single", robot).reached_points(robot.initial_q()).shape
+            (21, 3)
+        """
+        if self.point_frame == "world":
+            return self.robot.home_frame_keypoints(q)
+        return self.robot.hand_frame_keypoints(q)
+
     def reset(self, q: np.ndarray) -> None:  # noqa: B027 (a no-op default is intended)
         """Clear the state carried between steps (e.g. previous joint-limit gradients).
 

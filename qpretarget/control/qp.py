@@ -44,7 +44,7 @@ from ..models import RobotModel
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask, TendonCouplingTask
 from .base import CLAMP_COUNT_TOLERANCE, Controller, register_controller
-from .solvers import QPBackend, _clip, make_backend
+from .solvers import INFINITE_BOUND, DaqpBackend, QPBackend, _clip, make_backend
 
 
 class SolverFailureWarning(QPRetargetWarning):
@@ -57,6 +57,23 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidParameter(f"{name} must be {bound}, got {value}.")
     return value
+
+
+#: Accepted values of ``point_frame``.
+POINT_FRAMES = ("auto", "hand", "world")
+
+
+def _resolve_point_frame(robot: RobotModel, point_frame: str) -> str:
+    if point_frame not in POINT_FRAMES:
+        raise InvalidParameter(
+            f"point_frame must be one of {', '.join(POINT_FRAMES)}, got {point_frame!r}.")
+    if point_frame == "auto":
+        return "world" if not robot.has_arm and len(robot.arm_dofs) else "hand"
+    if point_frame == "world" and robot.has_arm:
+        raise InvalidParameter(
+            f"point_frame='world' is for a hand without an arm; {robot.name} has an arm, whose "
+            "palm task places the palm. Use point_frame='hand' (or 'auto').")
+    return point_frame
 
 
 class QPController(Controller):
@@ -80,7 +97,12 @@ class QPController(Controller):
             [cost]/[m], [cost]/[rad], used when the targets carry a palm pose.
         lm_damping: Levenberg-Marquardt damping of every task (mink's ``lm_damping``).
         damping: Tikhonov damping :math:`\\mu` added to :math:`H`'s diagonal (mink's
-            ``damping``).
+            ``damping``) [cost]/[rad]^2. It penalises the step, not the distance to a
+            target, so converged solutions are unchanged. The default 3e-6 (a 1 rad step
+            costs as much as a 1.7 mm tip error) keeps nearly singular fingers from taking
+            steps the joint limits then cut short; chosen by a sweep on the real landmarks
+            (alpha 0.2, 5 iterations per frame): tip error 0.34 mm at mink's 1e-12, 0.29
+            at 1e-6 to 5e-6, 0.42 at 1e-7, and 0.35 at 1e-5.
         limit_gain: :math:`\\gamma \\in (0, 1]` of the joint-limit bounds (mink's
             ``ConfigurationLimit`` gain).
         max_velocity: Joint speed bound [rad/s] (scalar or (nv,)), or None.
@@ -92,6 +114,15 @@ class QPController(Controller):
             (:class:`~qpretarget.limits.FingerCollisionLimit`).
         solver_options: Settings passed to the solver.
         persistent: Keep solver workspaces between steps (OSQP, ProxQP) and warm-start.
+        point_frame: Where the hand-frame point targets are anchored. ``"hand"``: the palm
+            where it is, so only finger joints move a finger point. ``"world"``: the palm's
+            home pose (:meth:`~qpretarget.models.RobotModel.home_hand_pose`), fixed to the
+            base, so the wrist joints also move the fingertips toward their targets, as a
+            plain mink pipeline with world-frame targets does; only for a hand without an
+            arm (with an arm, the palm task places the palm). ``"auto"`` (default):
+            ``"world"`` for a hand without an arm that has wrist joints, else ``"hand"``.
+            Tracking errors are then measured in the same frame
+            (:meth:`~qpretarget.control.Controller.reached_points`).
     """
 
     #: Whether DAQP starts from the previous step's active set. Measured on the benchmark's
@@ -103,11 +134,11 @@ class QPController(Controller):
                  iterations: int = 1, tip_cost: float = 1.0, dip_cost: float = 0.1,
                  posture_cost: float = 1e-3, palm_position_cost: float = 1.0,
                  palm_orientation_cost: float = 0.5, lm_damping: float = 0.0,
-                 damping: float = 1e-12, limit_gain: float = 0.95,
+                 damping: float = 3e-6, limit_gain: float = 0.95,
                  max_velocity: float | np.ndarray | None = None, coupling: str | None = None,
                  coupling_law: Any = None, coupling_cost: float = 1.0,
                  collision: bool = False, solver_options: dict[str, Any] | None = None,
-                 persistent: bool = True):
+                 persistent: bool = True, point_frame: str = "auto"):
         super().__init__(robot)
         if not 0.0 < gain <= 1.0:
             raise InvalidParameter(f"gain must be in (0, 1] (fraction per iteration), got {gain}.")
@@ -117,6 +148,7 @@ class QPController(Controller):
             raise InvalidParameter(f"limit_gain must be in (0, 1], got {limit_gain}.")
         if coupling not in (None, "hard", "soft"):
             raise InvalidParameter(f"coupling must be None, 'hard' or 'soft', got {coupling!r}.")
+        self.point_frame = _resolve_point_frame(robot, point_frame)
         self.solver = solver
         self.gain = float(gain)
         self.iterations = int(iterations)
@@ -136,11 +168,14 @@ class QPController(Controller):
         model = robot.model
         nv = model.nv
         self.configuration = mink.Configuration(model)
-        fingers = FINGERS
+        fingers, frame = FINGERS, self.point_frame
         self.tip_tasks = [FingertipTask(robot, f, cost=tip_cost, gain=gain,
-                                        lm_damping=lm_damping) for f in fingers]
-        self.dip_tasks = ([DipTask(robot, f, cost=dip_cost, gain=gain, lm_damping=lm_damping)
+                                        lm_damping=lm_damping, frame=frame) for f in fingers]
+        self.dip_tasks = ([DipTask(robot, f, cost=dip_cost, gain=gain, lm_damping=lm_damping,
+                                   frame=frame)
                            for f in fingers] if self.dip_cost > 0 else [])
+        # The frame of the point targets when it is fixed (world): the palm at home.
+        self._anchor = robot.home_hand_pose() if frame == "world" else None
         self.palm_task = PalmPoseTask(robot, position_cost=palm_position_cost,
                                       orientation_cost=palm_orientation_cost, gain=gain,
                                       lm_damping=lm_damping)
@@ -173,6 +208,9 @@ class QPController(Controller):
         self._finger_columns = np.zeros(nv)
         for dofs in robot.finger_dofs.values():
             self._finger_columns[dofs] = 1.0
+        if frame == "world":
+            # Against a fixed frame every joint moves a finger point (the wrist too).
+            self._finger_columns[:] = 1.0
         count = len(point_tasks)
         self._body_list = [int(body) for body in self._bodies]
         self._jac_world = np.zeros((count, 3, nv))
@@ -200,16 +238,98 @@ class QPController(Controller):
         self._scaled_lower = self.limit_gain * np.maximum(robot.lower, -1e20)
         self._scaled_upper = self.limit_gain * np.minimum(robot.upper, 1e20)
 
+    # --- direct point rows: the point tasks' weighted rows with few Python calls ----------
+    def _direct_buffers(self) -> dict[str, Any] | None:
+        """Buffers of :meth:`_direct_point_rows`, or None where a step needs the general path.
+
+        The direct path covers the common case: point tasks and posture only (no palm pose,
+        coupling, collision, speed limit, LM damping or model equality constraints).
+        """
+        if (self.coupling is not None or self.extra_limits or self.max_velocity is not None
+                or self.lm_damping != 0.0 or self._has_equalities):
+            return None
+        nv, count = self.robot.model.nv, len(self._points)
+        data = self.configuration.data
+        coordinates = np.arange(3)
+        return {
+            "point_rows": np.zeros((3 * count, nv)), "point_errors": np.zeros((count, 3)),
+            "error_scale": (self.gain * self._row_cost).reshape(count, 3),
+            "target_index": (self._points[:, None] * 3 + coordinates).ravel(),
+            "xpos_index": (self._bodies[:, None] * 3 + coordinates).ravel(),
+            "xmat_index": (self._bodies[:, None] * 9 + np.arange(9)).ravel(),
+            "qpos": data.qpos, "xpos": data.xpos, "xpos_flat": data.xpos.reshape(-1),
+            "xmat": data.xmat, "xmat_flat": data.xmat.reshape(-1),
+            "offsets": np.ascontiguousarray(self._offsets[:, :, None]),
+            "anchor_rotation_t": (None if self._anchor is None
+                                  else np.ascontiguousarray(self._anchor[1].T)),
+        }
+
+    def _direct_inputs(self, q: Any, targets: Targets,
+                       dt: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(q, the tracked targets (p, 3)) when both are finite and dt is good, else None.
+
+        One test for finite q and targets (NaN fails it, and so does a value too large to
+        square); a None sends the step to the general path, which says what is wrong.
+        """
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.robot.nq,) or not (dt > 0.0 and math.isfinite(dt)):
+            return None
+        points = targets.hand_points.take(self._direct["target_index"])
+        if not q.dot(q) + points.dot(points) < 1e36:
+            return None
+        return q, points.reshape(-1, 3)
+
+    def _direct_point_rows(self, q: np.ndarray, targets: np.ndarray) -> None:
+        """Kinematics at ``q``, then the point rows and errors into the direct buffers.
+
+        Rows are cost * J_world (the row weights mask the columns), errors
+        gain * cost * (p - o - R t) in the world: no rotation into the target frame,
+        because a point's three rows share one cost and a rotation is orthogonal, so
+        (R^T J)^T (R^T J) = J^T J and (R^T J)^T R^T e = J^T e give the same H and c as
+        the target-frame rows of :meth:`_point_rows`.
+        """
+        buffers = self._direct
+        model, data = self.robot.model, self.configuration.data
+        points, point_errors = self._point_buffer, buffers["point_errors"]
+        buffers["qpos"][:] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        np.matmul(buffers["xmat_flat"].take(buffers["xmat_index"]).reshape(-1, 3, 3),
+                  buffers["offsets"], out=points[:, :, None])
+        points += buffers["xpos_flat"].take(buffers["xpos_index"]).reshape(-1, 3)
+        for jacobian, point, body in self._jacobian_arguments:
+            mujoco.mj_jac(model, data, jacobian, None, point, body)
+        if self._anchor is None:
+            hand = self.robot.hand_body_id
+            origin = buffers["xpos"][hand]
+            rotation_t = buffers["xmat"][hand].reshape(3, 3).T
+        else:
+            origin, rotation_t = self._anchor[0], buffers["anchor_rotation_t"]
+        targets.dot(rotation_t, out=point_errors)
+        np.subtract(points, point_errors, out=point_errors)
+        point_errors -= origin
+        point_errors *= buffers["error_scale"]
+        np.multiply(self._jac_world.reshape(-1, model.nv), self._row_weights,
+                    out=buffers["point_rows"])
+
     @property
     def tracked_points(self) -> tuple[int, ...]:
         """Keypoints driven by the point tasks: fingertips, then DIPs when they have a cost."""
         return tuple(int(p) for p in self._points)
 
     # --- the tasks as mink objects -------------------------------------------------------
+    def target_frame(self, data: Any) -> tuple[np.ndarray, np.ndarray]:
+        if self._anchor is None:
+            return super().target_frame(data)
+        return self._anchor[0].copy(), self._anchor[1].copy()
+
     def set_task_targets(self, targets: Targets) -> None:
         """Write ``targets`` into the task objects (for mink.solve_ik or inspection)."""
+        points = targets.hand_points
+        if self._anchor is not None:
+            points = self._anchor[0] + points @ self._anchor[1].T
         for task in self.tip_tasks + self.dip_tasks:
-            task.set_target(targets.hand_points[task.keypoint])
+            task.set_target(points[task.keypoint])
         if targets.has_palm_pose:
             self.palm_task.set_target(targets.palm_position, targets.palm_rotation)
 
@@ -268,13 +388,17 @@ class QPController(Controller):
         # Views made once: the loop then only calls MuJoCo.
         for jacobian, point, body in self._jacobian_arguments:
             mujoco.mj_jac(model, data, jacobian, None, point, body)
-        hand = self.robot.hand_body_id
-        rotation_t = data.xmat[hand].reshape(3, 3).T
+        if self._anchor is None:
+            hand = self.robot.hand_body_id
+            origin, rotation_t = data.xpos[hand], data.xmat[hand].reshape(3, 3).T
+        else:
+            # A fixed frame: rotating world rows by a constant keeps the same QP.
+            origin, rotation_t = self._anchor[0], self._anchor[1].T
         # In the hand frame only the finger joints move a finger point: the palm's own
-        # motion cancels exactly, so the arm and wrist columns are zero.
+        # motion cancels exactly, so the arm and wrist columns are zero (row weights).
         np.matmul(rotation_t, jac_world, out=self._jac_hand)
         np.multiply(self._jac_hand.reshape(-1, model.nv), self._row_weights, out=self._rows)
-        error = (points - data.xpos[hand]) @ rotation_t.T
+        error = (points - origin) @ rotation_t.T
         error -= np.take(targets.hand_points, self._points, axis=0, out=self._target_rows)
         np.multiply(error.reshape(-1), self._row_error_scale, out=self._errors)
         return self._rows, self._errors
@@ -348,19 +472,22 @@ class QPController(Controller):
 
     def solve_box(self, H, c, lower, upper, A=None, b=None, G=None, h=None,
                   backend: QPBackend | None = None,
-                  on_failure: str = "the configuration is held for this iteration"
-                  ) -> np.ndarray:
+                  on_failure: str | None = "the configuration is held for this iteration"
+                  ) -> np.ndarray | None:
         """Solve one QP with the safety policy: project, or hold on failure (counted).
 
         ``backend`` defaults to :attr:`backend`; ``on_failure`` says in the warning what the
         caller does with a failed solve (the zero step returned here holds the
-        configuration).
+        configuration). With ``on_failure=None`` a failure returns None, uncounted and
+        unwarned, for a caller that tries again another way.
         """
         result = (backend or self.backend).solve(H, c, lower, upper, A, b, G, h)
         self.last_solve_time = result.solve_time
         self.last_status = result.status
         self.stats["solver_iterations"] += result.iterations
         if not result.found:
+            if on_failure is None:
+                return None
             self.stats["failed_solves"] += 1
             warnings.warn(
                 f"{self.solver} failed ({result.status}); {on_failure}. Try another solver "
@@ -451,6 +578,102 @@ class WeightedQP(QPController):
     name = "qp-weighted"
     daqp_warm_start = False
 
+    def __init__(self, robot: RobotModel, **params: Any):
+        super().__init__(robot, **params)
+        backend = self.backend
+        self._direct = (self._direct_buffers()
+                        if isinstance(backend, DaqpBackend) and not backend.warm_start
+                        and np.all(np.abs(self._scaled_lower) < INFINITE_BOUND)
+                        and np.all(np.abs(self._scaled_upper) < INFINITE_BOUND) else None)
+        if self._direct is not None:
+            nv, count = robot.model.nv, len(self._points)
+            buffers = self._direct
+            posture_weight = self.posture_cost ** 2 if self.posture_cost > 0 else 0.0
+            # Rows [point rows; posture_weight * gain * I] against errors [point errors;
+            # q - q_posture]: one product gives the linear term, posture included.
+            rows = np.zeros((3 * count + nv, nv))
+            rows[3 * count:] = posture_weight * self.gain * np.eye(nv)
+            rows[: 3 * count] = buffers["point_rows"]
+            errors = np.zeros(3 * count + nv)
+            buffers.update(
+                rows=rows, point_rows=rows[: 3 * count], errors=errors,
+                point_errors=errors[: 3 * count].reshape(count, 3),
+                posture_errors=errors[3 * count:],
+                diagonal=self._H.reshape(-1)[:: nv + 1],  # a view of H's diagonal
+                diagonal_add=self.damping + posture_weight,
+                scaled_H=np.zeros((nv, nv)), scaled_c=np.zeros(nv), lower=np.zeros(nv),
+                upper=np.zeros(nv), scaled_q=np.zeros(nv), no_rows=np.zeros((0, nv)),
+                sense=np.zeros(nv, dtype=np.intc), clipped=np.zeros(nv),
+                excess=np.zeros(nv), solve=backend._daqp.solve, options=backend.options,
+                backend=backend)
+
+    # --- the direct DAQP step: the same QP with fewer Python calls -------------------------
+    def step(self, q: np.ndarray, targets: Targets, dt: float) -> np.ndarray:
+        # A back-end swapped in after construction (a user's, a test's) takes the general
+        # path, which calls it.
+        if (self._direct is not None and targets.palm_position is None
+                and self.backend is self._direct["backend"]):
+            checked = self._direct_inputs(q, targets, dt)
+            if checked is not None:
+                return self._direct_step(*checked, dt)
+        return super().step(q, targets, dt)
+
+    def _direct_step(self, q: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`step` with DAQP called directly, for the case :meth:`_direct_buffers` covers.
+
+        Needs DAQP without warm start (the default here) and finite scaled limits; the
+        inputs are checked by :meth:`_direct_inputs`. The same QP as :meth:`solve_step`
+        (a test holds them equal to 1e-9), built with about half the Python calls: the
+        1 kHz hot path.
+        """
+        buffers = self._direct
+        self.stats["steps"] += 1
+        point_rows, H = buffers["point_rows"], self._H
+        current = q
+        for _ in range(self.iterations):
+            self._direct_point_rows(current, targets)
+            point_rows.T.dot(point_rows, out=H)
+            buffers["diagonal"] += buffers["diagonal_add"]
+            np.subtract(current, self.posture_target, out=buffers["posture_errors"])
+            c = buffers["errors"].dot(buffers["rows"], out=self._c)
+            step = self._direct_solve(H, c, current)
+            if step is None:  # the general path, with its fallback, count and warning
+                lower, upper = self.bounds(current, dt)
+                step = self.solve_box(H, c, lower, upper)
+            current = current + step
+        return _clip(current, self.robot.lower, self.robot.upper, out=current)
+
+    def _direct_solve(self, H: np.ndarray, c: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+        """DAQP on the box-bounded QP, as :class:`DaqpBackend` solves it; None on failure."""
+        buffers = self._direct
+        top = float(buffers["diagonal"].max())
+        if not (top > 0.0 and math.isfinite(top + c.dot(c))):
+            return None
+        scaled_q = np.multiply(q, self.limit_gain, out=buffers["scaled_q"])
+        lower = np.subtract(self._scaled_lower, scaled_q, out=buffers["lower"])
+        upper = np.subtract(self._scaled_upper, scaled_q, out=buffers["upper"])
+        scale = 1.0 / top
+        started = time.perf_counter()
+        x, _, exitflag, info = buffers["solve"](
+            np.multiply(H, scale, out=buffers["scaled_H"]),
+            np.multiply(c, scale, out=buffers["scaled_c"]), buffers["no_rows"], upper, lower,
+            buffers["sense"], **buffers["options"])
+        self.last_solve_time = time.perf_counter() - started
+        if exitflag <= 0 or not math.isfinite(x.dot(x)):
+            return None
+        self.last_status = "solved"
+        self.stats["solver_iterations"] += info["iterations"]
+        clipped = _clip(x, lower, upper, out=buffers["clipped"])
+        excess = np.subtract(x, clipped, out=buffers["excess"])
+        # The sum of squares screens (one call); the max decides, as in solve_box.
+        if (excess.dot(excess) > CLAMP_COUNT_TOLERANCE ** 2
+                and float(np.abs(excess).max()) > CLAMP_COUNT_TOLERANCE):
+            self.stats["projected_solves"] += 1
+        self.backend.previous = clipped
+        # The next step must not write into the array handed out as `previous`.
+        buffers["clipped"] = x
+        return clipped
+
     def solve_step(self, targets: Targets, q: np.ndarray, dt: float) -> np.ndarray:
         rows, errors = self._point_rows(targets)
         if targets.has_palm_pose:
@@ -530,7 +753,9 @@ class HierarchicalQP(QPController):
     only) nor the paper's null-space method (no inequalities) offers this.
 
     A level whose solve fails keeps the previous level's solution (counted in
-    ``stats["failed_solves"]``). Level 1 uses :attr:`backend`, each lower level a back-end
+    ``stats["failed_solves"]``). With DAQP, which gets the kept rows as they are, a lower
+    level that fails is first solved again on an orthonormal basis of those rows (counted
+    in ``stats["basis_retries"]``). Level 1 uses :attr:`backend`, each lower level a back-end
     of its own (:attr:`level_backends`), so that every level's problem keeps its solver
     workspace and warm start from step to step (the levels' problems differ in size).
     Parameters: see :class:`QPController`, plus ``rank_tolerance``, the relative
@@ -553,6 +778,24 @@ class HierarchicalQP(QPController):
         super().__init__(robot, **params)
         self.rank_tolerance = _positive("rank_tolerance", rank_tolerance)
         self.last_level_solutions: list[np.ndarray] = []
+        self.stats["basis_retries"] = 0
+        self._direct = (self._direct_buffers()
+                        if self.solver in SOLVERS_TAKING_DEPENDENT_EQUALITIES else None)
+        if self._direct is not None:
+            nv = robot.model.nv
+            tips, points = 3 * len(self.tip_tasks), 3 * len(self._points)
+            # Per level: where its rows end in the point rows (None: the posture level),
+            # and where the kept rows of the levels above end.
+            ends = [tips] + ([points] if self.dip_tasks else [])
+            ends += [None] if self.posture_cost > 0 else []
+            weight = self.posture_cost ** 2
+            H = np.zeros((len(ends), nv, nv))
+            self._direct.update(
+                level_ends=ends, kept_ends=[0] + [end or points for end in ends[:-1]],
+                H=H, c=np.zeros((len(ends), nv)),
+                diagonals=[H[level].reshape(-1)[:: nv + 1] for level in range(len(ends))],
+                posture_H=(weight + self.damping) * np.eye(nv), posture_c=np.zeros(nv),
+                posture_scale=weight * self.gain)
         #: Back-ends of levels 2, 3, ... (level 1 uses ``backend``), made on first use.
         self.level_backends: list[QPBackend] = []
 
@@ -593,24 +836,9 @@ class HierarchicalQP(QPController):
             # part of the kept rows (the higher levels' solution meets them), since
             # stacking them beside a basis that already spans them makes the equalities
             # linearly dependent, which quadprog, OSQP and ProxQP report as infeasible.
-            if kept.shape[0]:
-                A, b = kept, kept @ solution
-            else:
-                A, b = A_extra, b_extra
-            # Below level 1 the bounds a higher level left active are implied by the kept
-            # equalities; rounding then makes them look violated and dependent, which
-            # quadprog reports as infeasible. A rounding-level slack avoids that; the
-            # result is clipped back into the true bounds.
-            slack = BOUND_SLACK if kept.shape[0] else 0.0
-            failed_before = self.stats["failed_solves"]
-            candidate = self.solve_box(
-                H, c, lower - slack, upper + slack, A, b, G, h,
-                backend=self.level_backend(level),
-                on_failure=(f"this iteration keeps the solution of level {level}" if level
-                            else "the configuration is held for this iteration"))
-            if self.stats["failed_solves"] == failed_before:
-                solution = _clip(candidate, lower, upper, out=candidate)
-            self.last_level_solutions.append(solution.copy())
+            A, b = (kept, kept @ solution) if kept.shape[0] else (A_extra, b_extra)
+            solution = self._solve_level(level, H, c, lower, upper, solution, A, b, G, h,
+                                         lower_level=bool(kept.shape[0]), reduced=reduce)
             if level == len(levels) - 1:
                 break  # no level below needs this one's optimum as a constraint
             stacked = (np.vstack([kept, rows]) if kept.shape[0] or A_extra is None
@@ -622,6 +850,83 @@ class HierarchicalQP(QPController):
             if reduce and kept.shape[0] >= nv:
                 break
         return solution
+
+    def _solve_level(self, level: int, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
+                     upper: np.ndarray, solution: np.ndarray, A, b, G, h, lower_level: bool,
+                     reduced: bool) -> np.ndarray:
+        """Solve one level; return its solution, or ``solution`` (the level above's) if it
+        fails. ``lower_level``: A holds the kept rows of the levels above."""
+        # Below level 1 the bounds a higher level left active are implied by the kept
+        # equalities; rounding then makes them look violated and dependent, which
+        # quadprog reports as infeasible. A rounding-level slack avoids that; the
+        # result is clipped back into the true bounds.
+        slack = BOUND_SLACK if lower_level else 0.0
+        failed_before = self.stats["failed_solves"]
+        backend = self.level_backend(level)
+        candidate = None
+        if lower_level and not reduced:
+            candidate = self.solve_box(H, c, lower - slack, upper + slack, A, b, G, h,
+                                       backend=backend, on_failure=None)
+            if candidate is None:
+                # DAQP takes dependent equality rows, but now and then (measured: 3 in
+                # 1,500 steps on the real stream) calls them infeasible together with
+                # the bounds they make active. A basis of the same rows is exact.
+                self.stats["basis_retries"] += 1
+                A = _row_basis(A, self.rank_tolerance)
+                b = A @ solution
+        if candidate is None:
+            candidate = self.solve_box(
+                H, c, lower - slack, upper + slack, A, b, G, h, backend=backend,
+                on_failure=(f"this iteration keeps the solution of level {level}" if level
+                            else "the configuration is held for this iteration"))
+        if self.stats["failed_solves"] == failed_before:
+            solution = _clip(candidate, lower, upper, out=candidate)
+        self.last_level_solutions.append(solution.copy())
+        return solution
+
+    # --- the direct path: the same levels from the direct point rows ----------------------
+    def step(self, q: np.ndarray, targets: Targets, dt: float) -> np.ndarray:
+        if self._direct is not None and targets.palm_position is None:
+            checked = self._direct_inputs(q, targets, dt)
+            if checked is not None:
+                return self._direct_step(*checked, dt)
+        return super().step(q, targets, dt)
+
+    def _direct_step(self, q: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`step` from :meth:`_direct_point_rows`, for the case they cover, with DAQP.
+
+        The same levels as :meth:`solve_step` (a test holds them equal to 1e-9): the
+        tips' and DIPs' rows lie one after the other in one buffer, so the kept rows of a
+        level are a slice of it rather than a new stack.
+        """
+        self.stats["steps"] += 1
+        buffers = self._direct
+        rows, errors = buffers["point_rows"], buffers["point_errors"].reshape(-1)
+        tips, nv = 3 * len(self.tip_tasks), self.robot.model.nv
+        current = q
+        for _ in range(self.iterations):
+            self._direct_point_rows(current, targets)
+            lower, upper = self.bounds(current, dt)
+            self.last_level_solutions = []
+            solution = np.zeros(nv)
+            for level, end in enumerate(buffers["level_ends"]):
+                if end is None:  # posture
+                    H = buffers["posture_H"]
+                    c = np.subtract(current, self.posture_target, out=buffers["posture_c"])
+                    c *= buffers["posture_scale"]
+                else:
+                    begin = 0 if level == 0 else tips
+                    level_rows = rows[begin:end]
+                    H = level_rows.T.dot(level_rows, out=buffers["H"][level])
+                    buffers["diagonals"][level] += self.damping
+                    c = errors[begin:end].dot(level_rows, out=buffers["c"][level])
+                kept = rows[: buffers["kept_ends"][level]]
+                solution = self._solve_level(
+                    level, H, c, lower, upper, solution, kept if level else None,
+                    kept.dot(solution) if level else None, None, None,
+                    lower_level=level > 0, reduced=False)
+            current = current + solution
+        return _clip(current, self.robot.lower, self.robot.upper, out=current)
 
 
 @register_controller

@@ -222,10 +222,14 @@ class DaqpBackend(QPBackend):
         # the clip and shows in the sums below.
         np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
         np.maximum(lower, -INFINITE_BOUND, out=blower[:n])
-        invalid = (math.isnan(top) or not math.isfinite(
-            float(c.sum()) + float(bupper[:n].sum()) + float(blower[:n].sum())))
-        if not invalid and (A is not None or G is not None):
-            invalid = self._invalid(H, c, lower, upper, A, b, G, h) is not None
+        total = float(c.sum()) + float(bupper[:n].sum()) + float(blower[:n].sum())
+        # The rows' own sums (not _invalid's pass over H and c again): the hierarchy's
+        # levels below the first solve with equality rows at every step.
+        if A is not None:
+            total += float(A.sum()) + float(b.sum())
+        if G is not None:
+            total += float(G.sum()) + (math.nan if np.isnan(h).any() else 0.0)
+        invalid = math.isnan(top) or not math.isfinite(total)
         if invalid:
             return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
         scale = 1.0 / top if top > 0.0 else 1.0
