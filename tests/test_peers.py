@@ -180,12 +180,13 @@ def test_the_stream_benchmark_runs_the_peers_beside_our_controllers(menagerie_sh
     stream = bs.record_stream(str(menagerie_shadow_path), frames=40,
                               shared=landmarks_path.parents[1])
     report = bs.bench_stream(stream, controllers=["qp-weighted"], solvers=["daqp"],
-                             iterations=1)
+                             iterations=5)
     rows = {row["controller"]: row for row in report.rows}
     assert {"dex-position", "dex-vector", "qp-weighted", "mink-ik"} <= set(rows)
     for name in ("dex-position", "dex-vector"):
         assert np.isfinite(rows[name]["median_us"]) and rows[name]["ratio"] > 0
-        # Measured on the real stream: the peers' tips sit millimetres off, ours below one.
+        # Measured on the real stream: the peers' tips sit millimetres off, ours below one
+        # (40 frames: 5 steps a frame, so that our start from the home pose is over).
         assert rows["qp-weighted"]["tip_error_mm"] < rows[name]["tip_error_mm"]
     assert rows["qp-weighted"]["violations"] == 0
     assert any(note.startswith("dex-position: qp-weighted/daqp is") for note in report.notes)

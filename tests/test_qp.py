@@ -421,7 +421,9 @@ def test_level_1_is_optimal_and_dips_improve_on_tips_only(solver: str, frame: st
             task.set_target(task_target(robot, task, targets))
         J = np.vstack([task.compute_jacobian(configuration) for task in tips])
         e = np.concatenate([task.compute_error(configuration) for task in tips])
-        H = J.T @ J + hierarchy.damping * np.eye(robot.nq)
+        # Level 1's damping: the step damping plus LM's share of the squared tip error.
+        mu = hierarchy.damping + hierarchy.lm_damping * float(e @ e)
+        H = J.T @ J + mu * np.eye(robot.nq)
         scale = 1.0 / np.abs(H).max()
         optimum = qpsolvers.solve_qp(scale * H, scale * (J.T @ e), lb=0.95 * (robot.lower - q),
                                      ub=0.95 * (robot.upper - q), solver=solver)
@@ -970,7 +972,7 @@ def test_the_direct_path_takes_the_general_paths_steps(cls, frame: str,
 def test_the_direct_path_is_left_where_it_does_not_apply() -> None:
     hand, arm = robot_named("shadow_hand"), robot_named("shadow_ur10")
     assert WeightedQP(hand)._direct is not None
-    for params in ({"solver": "quadprog"}, {"coupling": "hard"}, {"lm_damping": 1e-3},
+    for params in ({"solver": "quadprog"}, {"coupling": "hard"}, {"persistent": False},
                    {"max_velocity": 3.0}, {"collision": True}):
         assert WeightedQP(hand, **params)._direct is None, params
     assert HierarchicalQP(hand, solver="osqp")._direct is None

@@ -95,7 +95,13 @@ class QPController(Controller):
             qp-hierarchy, or a lower posture cost, when the DIPs matter.
         palm_position_cost / palm_orientation_cost: The arm's palm pose task
             [cost]/[m], [cost]/[rad], used when the targets carry a palm pose.
-        lm_damping: Levenberg-Marquardt damping of every task (mink's ``lm_damping``).
+        lm_damping: Levenberg-Marquardt damping of every task (mink's ``lm_damping``):
+            each task adds lm_damping times its squared weighted error to :math:`H`'s
+            diagonal, so far targets get short, well-linearised steps and met ones none.
+            The default 1e-2 stops the first step from the home pose overshooting (on
+            the real landmarks, first frame, one iteration: 6.8 mm instead of 83 mm with
+            the wrist in the world frame) and lowers the tip error at one iteration per
+            frame from 0.79 to 0.57 mm; at five it is 0.284 mm either way.
         damping: Tikhonov damping :math:`\\mu` added to :math:`H`'s diagonal (mink's
             ``damping``) [cost]/[rad]^2. It penalises the step, not the distance to a
             target, so converged solutions are unchanged. The default 3e-6 (a 1 rad step
@@ -133,7 +139,7 @@ class QPController(Controller):
     def __init__(self, robot: RobotModel, *, solver: str = "daqp", gain: float = 1.0,
                  iterations: int = 1, tip_cost: float = 1.0, dip_cost: float = 0.1,
                  posture_cost: float = 1e-3, palm_position_cost: float = 1.0,
-                 palm_orientation_cost: float = 0.5, lm_damping: float = 0.0,
+                 palm_orientation_cost: float = 0.5, lm_damping: float = 1e-2,
                  damping: float = 3e-6, limit_gain: float = 0.95,
                  max_velocity: float | np.ndarray | None = None, coupling: str | None = None,
                  coupling_law: Any = None, coupling_cost: float = 1.0,
@@ -243,10 +249,10 @@ class QPController(Controller):
         """Buffers of :meth:`_direct_point_rows`, or None where a step needs the general path.
 
         The direct path covers the common case: point tasks and posture only (no palm pose,
-        coupling, collision, speed limit, LM damping or model equality constraints).
+        coupling, collision, speed limit or model equality constraints).
         """
         if (self.coupling is not None or self.extra_limits or self.max_velocity is not None
-                or self.lm_damping != 0.0 or self._has_equalities):
+                or self._has_equalities):
             return None
         nv, count = self.robot.model.nv, len(self._points)
         data = self.configuration.data
@@ -601,6 +607,7 @@ class WeightedQP(QPController):
                 posture_errors=errors[3 * count:],
                 diagonal=self._H.reshape(-1)[:: nv + 1],  # a view of H's diagonal
                 diagonal_add=self.damping + posture_weight,
+                posture_lm_weight=posture_weight * self.gain ** 2,
                 scaled_H=np.zeros((nv, nv)), scaled_c=np.zeros(nv), lower=np.zeros(nv),
                 upper=np.zeros(nv), scaled_q=np.zeros(nv), no_rows=np.zeros((0, nv)),
                 sense=np.zeros(nv, dtype=np.intc), clipped=np.zeros(nv),
@@ -633,8 +640,15 @@ class WeightedQP(QPController):
         for _ in range(self.iterations):
             self._direct_point_rows(current, targets)
             point_rows.T.dot(point_rows, out=H)
-            buffers["diagonal"] += buffers["diagonal_add"]
-            np.subtract(current, self.posture_target, out=buffers["posture_errors"])
+            posture_errors = np.subtract(current, self.posture_target,
+                                         out=buffers["posture_errors"])
+            diagonal = buffers["diagonal_add"]
+            if self.lm_damping:
+                point_errors = buffers["point_errors"].reshape(-1)
+                diagonal += self.lm_damping * (
+                    point_errors.dot(point_errors)
+                    + buffers["posture_lm_weight"] * posture_errors.dot(posture_errors))
+            buffers["diagonal"] += diagonal
             c = buffers["errors"].dot(buffers["rows"], out=self._c)
             step = self._direct_solve(H, c, current)
             if step is None:  # the general path, with its fallback, count and warning
@@ -794,8 +808,8 @@ class HierarchicalQP(QPController):
                 level_ends=ends, kept_ends=[0] + [end or points for end in ends[:-1]],
                 H=H, c=np.zeros((len(ends), nv)),
                 diagonals=[H[level].reshape(-1)[:: nv + 1] for level in range(len(ends))],
-                posture_H=(weight + self.damping) * np.eye(nv), posture_c=np.zeros(nv),
-                posture_scale=weight * self.gain)
+                posture_H=(weight + self.damping) * np.eye(nv),
+                posture_scale=weight * self.gain, posture_lm_weight=weight * self.gain ** 2)
         #: Back-ends of levels 2, 3, ... (level 1 uses ``backend``), made on first use.
         self.level_backends: list[QPBackend] = []
 
@@ -910,16 +924,22 @@ class HierarchicalQP(QPController):
             self.last_level_solutions = []
             solution = np.zeros(nv)
             for level, end in enumerate(buffers["level_ends"]):
-                if end is None:  # posture
-                    H = buffers["posture_H"]
-                    c = np.subtract(current, self.posture_target, out=buffers["posture_c"])
+                if end is None:  # posture: (weight + damping) I, the target q_posture
+                    H = buffers["H"][level]
+                    np.copyto(H, buffers["posture_H"])
+                    c = np.subtract(current, self.posture_target, out=buffers["c"][level])
+                    lm_term = buffers["posture_lm_weight"] * c.dot(c)
                     c *= buffers["posture_scale"]
                 else:
                     begin = 0 if level == 0 else tips
-                    level_rows = rows[begin:end]
+                    level_rows, level_errors = rows[begin:end], errors[begin:end]
                     H = level_rows.T.dot(level_rows, out=buffers["H"][level])
-                    buffers["diagonals"][level] += self.damping
-                    c = errors[begin:end].dot(level_rows, out=buffers["c"][level])
+                    H_diagonal = buffers["diagonals"][level]
+                    H_diagonal += self.damping
+                    c = level_errors.dot(level_rows, out=buffers["c"][level])
+                    lm_term = level_errors.dot(level_errors)
+                if self.lm_damping:
+                    buffers["diagonals"][level] += self.lm_damping * lm_term
                 kept = rows[: buffers["kept_ends"][level]]
                 solution = self._solve_level(
                     level, H, c, lower, upper, solution, kept if level else None,
