@@ -379,7 +379,7 @@ class _Run:
 def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = None,
                  solvers: Sequence[str] | None = None,
                  iterations: int = DEFAULT_ITERATIONS, block: int = BLOCK_FRAMES,
-                 peers: bool = True) -> StreamReport:
+                 peers: bool = True, point_frame: str = "hand") -> StreamReport:
     """Replay ``stream`` with every controller × solver; return one row each, and the peers.
 
     Args:
@@ -391,6 +391,8 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
         iterations: Control steps per HPE frame.
         block: Frames per block of one row (rows run in turn, block by block).
         peers: Also run the peers (dex-retargeting) when they are available.
+        point_frame: The QP controllers' ``point_frame`` (``"world"``: the wrist helps the
+            fingertips on a hand without an arm; the CLIK rows and the peers hold it).
 
     Returns:
         The report; see the module docstring for the row keys.
@@ -416,7 +418,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
     robot, count, dt = stream.robot, len(stream), 1.0 / (stream.rate * iterations)
     runs: dict[tuple[str, str], _Run] = {}
     for name, solver in keys:
-        params = {} if solver == NO_SOLVER else {"solver": solver}
+        params = {} if solver == NO_SOLVER else {"solver": solver, "point_frame": point_frame}
         controller = make_controller(name, robot, **params)
         q0 = robot.initial_q()
         controller.reset(q0)
@@ -457,7 +459,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
     stream_info = {"model": stream.model, "source": stream.source, "frames": count,
                    "rate_hz": stream.rate, "synthetic": stream.synthetic,
                    "skipped_frames": stream.skipped, "dt_s": dt,
-                   "palm_targets": robot.has_arm}
+                   "palm_targets": robot.has_arm, "point_frame": point_frame}
     return StreamReport(rows, notes, stream_info, cpu, found_versions,
                         f"{baseline[0]}/{baseline[1]}", iterations,
                         time.perf_counter() - started_run)
@@ -652,7 +654,10 @@ def format_header(report: StreamReport) -> list[str]:
         f"qpretarget bench: {info['frames']} frames of {info['source']} on {model}, "
         f"{report.iterations} control steps per frame (dt {info['dt_s'] * 1e3:.2f} ms); "
         "times per frame = sum of its steps' [us]; ratio = median (p99) frame time over "
-        f"{report.baseline}'s in the same run; errors in the palm frame after each frame",
+        f"{report.baseline}'s in the same run; errors after each frame, in the "
+        + ("palm's home frame for the QP rows (point frame world: the wrist helps the tips), "
+           "the palm frame for the others" if info.get("point_frame") == "world"
+           else "palm frame"),
         f"cpu: {report.cpu}",
         "versions: " + ", ".join(f"{k} {v}" for k, v in report.versions.items()),
     ]

@@ -33,10 +33,10 @@ def _add_run_options(parser: argparse.ArgumentParser, model_default: str) -> Non
                         help="QP iterations per control step (qp-* and mink-ik; default 1)")
     parser.add_argument("--coupling", choices=["hard", "soft"], default=None,
                         help="J1/J2 coupling from the model's fixed tendons (qp-* controllers)")
-    parser.add_argument("--point-frame", choices=["auto", "hand", "world"], default=None,
+    parser.add_argument("--point-frame", choices=["hand", "world"], default=None,
                         help="qp-* and mink-ik: anchor the finger targets at the palm as it "
-                        "is (hand) or at its home pose, so the wrist helps (world; auto: world "
-                        "on a hand without an arm)")
+                        "is (hand, the default) or, on a hand without an arm, at the palm's "
+                        "home pose, so the wrist helps the fingertips (world)")
     parser.add_argument("--filter", choices=["lowpass", "one-euro"], default="lowpass",
                         help="keypoint filter: the paper's low-pass (eq. 2, --alpha) or the "
                         "1-euro filter (less lag, set for the HPE rate by one_euro_params)")
@@ -134,7 +134,7 @@ def _bench_step(args: argparse.Namespace) -> int:
     stream_only = [flag for flag, given in (
         ("--controller", args.controller), ("--frames", args.frames is not None),
         ("--iterations", args.iterations != DEFAULT_ITERATIONS), ("--no-peers", args.no_peers),
-        ("--out", args.out)) if given]
+        ("--out", args.out), ("--point-frame", args.point_frame != "hand")) if given]
     if stream_only:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench step`.")
@@ -216,7 +216,8 @@ def _bench_stream(args: argparse.Namespace) -> int:
     frames = args.frames if args.frames is not None else (QUICK_FRAMES if args.quick else None)
     stream = record_stream(args.model, frames=frames)
     report = bench_stream(stream, controllers=args.controller, solvers=args.solver,
-                          iterations=args.iterations, peers=not args.no_peers)
+                          iterations=args.iterations, peers=not args.no_peers,
+                          point_frame=args.point_frame)
     if args.no_peers:
         report.notes.append("peers skipped: --no-peers")
     report.wall_s = time.perf_counter() - started
@@ -260,6 +261,9 @@ def _add_stream_options(parser: argparse.ArgumentParser, subcommand: bool = Fals
                         help=f"the first {QUICK_FRAMES} frames (for CI)")
     parser.add_argument("--no-peers", action="store_true", default=default(False),
                         help="do not run the peers")
+    parser.add_argument("--point-frame", choices=["hand", "world"], default=default("hand"),
+                        help="the QP controllers' point frame (world: on a hand without an "
+                        "arm, the wrist helps the fingertips)")
     parser.add_argument("--json", default=default(None), help="write the report as JSON")
     parser.add_argument("--out", default=default(None),
                         help="folder for bench.md, bench.json and bench.png")

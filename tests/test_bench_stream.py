@@ -246,3 +246,25 @@ def test_a_peer_without_its_urdf_leaves_the_measured_rows(monkeypatch):
                              solvers=["daqp"], iterations=1)
     assert [row["controller"] for row in report.rows] == ["mink-ik"]
     assert any("dex-urdf" in note for note in report.notes)
+
+
+def test_point_frame_world_reaches_the_qp_rows_and_their_errors(tmp_path, capsys):
+    """With --point-frame world the QP rows turn the wrist and are measured in the palm's
+    home frame; the CLIK row keeps the palm frame, and its wrist does not move."""
+    path = tmp_path / "world.json"
+    assert main(["bench", "--frames", "20", "--iterations", "3", "--solver", "daqp",
+                 "--controller", "qp-weighted", "--controller", "clik-single", "--no-peers",
+                 "--point-frame", "world", "--json", str(path)]) == 0
+    printed = capsys.readouterr().out
+    assert "palm's home frame for the QP rows" in printed
+    document = json.loads(path.read_text())
+    frames = {row["controller"]: row["point_frame"] for row in document["rows"]}
+    assert frames == {"qp-weighted": "world", "mink-ik": "world", "clik-single": "hand"}
+    assert document["stream"]["point_frame"] == "world"
+    with pytest.raises(SystemExit):
+        main(["bench", "--point-frame", "palm"])
+
+
+def test_bench_step_refuses_the_point_frame(capsys):
+    assert main(["bench", "--point-frame", "world", "step", "--quick"]) == 2
+    assert "--point-frame: options of `qpretarget bench stream`" in capsys.readouterr().err

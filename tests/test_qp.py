@@ -66,14 +66,15 @@ DIPS = [DIP_INDICES[f] for f in FINGERS]
 
 #: The problems of the mink comparison: model and coupling (ur10 cases carry a palm pose).
 PROBLEMS = {
-    # model, coupling, point_frame ("auto" is "world" on the hand and "hand" on the arm)
-    "hand": ("shadow_hand", None, "auto"),
-    "hand-frame": ("shadow_hand", None, "hand"),
-    "hand-hard": ("shadow_hand", "hard", "auto"),
-    "hand-soft": ("shadow_hand", "soft", "auto"),
-    "ur10": ("shadow_ur10", None, "auto"),
-    "ur10-hard": ("shadow_ur10", "hard", "auto"),
-    "ur10-soft": ("shadow_ur10", "soft", "auto"),
+    # model, coupling, point_frame
+    "hand": ("shadow_hand", None, "hand"),
+    "hand-hard": ("shadow_hand", "hard", "hand"),
+    "hand-soft": ("shadow_hand", "soft", "hand"),
+    "ur10": ("shadow_ur10", None, "hand"),
+    "ur10-hard": ("shadow_ur10", "hard", "hand"),
+    "ur10-soft": ("shadow_ur10", "soft", "hand"),
+    "world-hand": ("shadow_hand", None, "world"),
+    "world-hand-soft": ("shadow_hand", "soft", "world"),
 }
 
 
@@ -110,13 +111,13 @@ BEHAVIOUR: dict[str, Behaviour] = {
     "daqp": Behaviour(True, dict.fromkeys(PROBLEMS, 1e-6), 0, 1e-7, (2000, 300)),
     "quadprog": Behaviour(True, dict.fromkeys(PROBLEMS, 1e-6), 0, 1e-7, (2000, 300)),
     # Our defaults (eps 1e-10, polishing with 50 refinement steps). On these 20 cases
-    # per problem: <= 2.6e-10, three failed solves (hand-soft: one with the hand-frame
-    # tasks, three once the world-frame tasks give the wrist columns); hierarchy 4.1e-9. Over 100
+    # per problem: <= 2.6e-10, up to three failed solves (hand-soft one, world-hand-soft
+    # three: the world frame gives the wrist columns); hierarchy 4.1e-9. Over 100
     # cases per problem: hand 7.7e-7, hand-hard 2e-12, hand-soft 2.2e-4, ur10 8e-5,
     # ur10-hard one failed solve, ur10-soft 3.3e-4. So OSQP does not hold 1e-6 once the
     # soft coupling (cost 1 on rad) or the arm widen H's spectrum; the bounds say so.
-    "osqp": Behaviour(False, {"hand": 1e-6, "hand-frame": 1e-6, "hand-hard": 1e-6,
-                              "hand-soft": 1e-3,
+    "osqp": Behaviour(False, {"hand": 1e-6, "world-hand": 1e-6, "hand-hard": 1e-6,
+                              "hand-soft": 1e-3, "world-hand-soft": 1e-3,
                               "ur10": 1e-3, "ur10-hard": 1e-3, "ur10-soft": 1e-3}, 3,
                       1e-7, (150, 50)),
     # Our defaults (eps_abs 1e-9). Here: hand 9e-6, hand-hard 2e-6, the others 2e-3
@@ -247,10 +248,10 @@ def test_mink_problem_lists_the_tasks_of_the_qp() -> None:
 
 
 @pytest.mark.parametrize("solver", EXACT or ["daqp"])
-@pytest.mark.parametrize("model, coupling, frame", [("shadow_hand", None, "auto"),
-                                                    ("shadow_hand", None, "hand"),
-                                                    ("shadow_hand", "hard", "auto"),
-                                                    ("shadow_ur10", None, "auto")])
+@pytest.mark.parametrize("model, coupling, frame", [("shadow_hand", None, "hand"),
+                                                    ("shadow_hand", None, "world"),
+                                                    ("shadow_hand", "hard", "hand"),
+                                                    ("shadow_ur10", None, "hand")])
 def test_mink_ik_gives_the_weighted_trajectory(solver: str, model: str,
                                                coupling: str | None, frame: str) -> None:
     """50 closed-loop steps of mink-ik and qp-weighted: the same trajectory to 1e-6.
@@ -844,10 +845,12 @@ def test_closest_fingertips_driven_together_keep_the_margin(solver: str, frame: 
 
 
 # --- point frames: hand (the palm as it is) or world (the palm's home pose) -----------------
-def test_point_frame_auto_is_world_on_a_fixed_hand_and_hand_on_the_arm() -> None:
-    assert make_controller("qp-weighted", robot_named("shadow_hand")).point_frame == "world"
+def test_point_frame_is_hand_by_default_and_world_only_without_an_arm() -> None:
+    assert make_controller("qp-weighted", robot_named("shadow_hand")).point_frame == "hand"
     assert make_controller("qp-hierarchy", robot_named("shadow_ur10")).point_frame == "hand"
     assert make_controller("clik-single", robot_named("shadow_hand")).point_frame == "hand"
+    assert make_controller("mink-ik", robot_named("shadow_hand"),
+                           point_frame="world").point_frame == "world"
     with pytest.raises(InvalidParameter, match="has an arm"):
         make_controller("qp-weighted", robot_named("shadow_ur10"), point_frame="world")
     with pytest.raises(InvalidParameter, match="point_frame must be one of"):
@@ -886,7 +889,7 @@ def test_world_frame_turns_the_wrist_for_the_fingertips(name: str) -> None:
 
 def test_world_frame_targets_sit_at_the_home_palm_pose() -> None:
     robot = robot_named("shadow_hand")
-    controller = make_controller("qp-weighted", robot)
+    controller = make_controller("qp-weighted", robot, point_frame="world")
     goal, points = wrist_needed_case(robot)
     position, rotation = robot.home_hand_pose()
     controller.set_task_targets(Targets(points))

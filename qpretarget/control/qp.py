@@ -17,7 +17,14 @@ equalities (or a soft task). This is exactly the problem ``mink.solve_ik`` build
 same tasks with ``mink.ConfigurationLimit(gain=γ)``; :meth:`QPController.mink_problem`
 returns those tasks and limits so the two can be compared line for line. The step here is
 faster because it fills one preallocated Jacobian for all point tasks, forms :math:`H` with
-one product and passes the limits as box bounds (STYLE item 14).
+one product and passes the limits as box bounds. With DAQP and point tasks and posture only
+(no palm pose, coupling, collision or speed limit), both controllers take a direct path
+that builds the same QP from world-frame rows and calls DAQP itself (``_direct_step``;
+tests hold it to the general path's steps).
+
+The finger-point targets come in the hand frame. With ``point_frame="hand"`` (default)
+they stay there, so only finger joints move a finger point; with ``"world"``, on a hand
+without an arm, they are placed at the palm's home pose, so the wrist helps the fingertips.
 
 Safety policy, for every solver: the QP's solution is projected onto the box bounds (OSQP at
 its default tolerances lands up to 1e-3 rad outside them) and counted in
@@ -60,19 +67,17 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> float:
 
 
 #: Accepted values of ``point_frame``.
-POINT_FRAMES = ("auto", "hand", "world")
+POINT_FRAMES = ("hand", "world")
 
 
 def _resolve_point_frame(robot: RobotModel, point_frame: str) -> str:
     if point_frame not in POINT_FRAMES:
         raise InvalidParameter(
             f"point_frame must be one of {', '.join(POINT_FRAMES)}, got {point_frame!r}.")
-    if point_frame == "auto":
-        return "world" if not robot.has_arm and len(robot.arm_dofs) else "hand"
     if point_frame == "world" and robot.has_arm:
         raise InvalidParameter(
             f"point_frame='world' is for a hand without an arm; {robot.name} has an arm, whose "
-            "palm task places the palm. Use point_frame='hand' (or 'auto').")
+            "palm task places the palm. Use point_frame='hand'.")
     return point_frame
 
 
@@ -120,15 +125,17 @@ class QPController(Controller):
             (:class:`~qpretarget.limits.FingerCollisionLimit`).
         solver_options: Settings passed to the solver.
         persistent: Keep solver workspaces between steps (OSQP, ProxQP) and warm-start.
-        point_frame: Where the hand-frame point targets are anchored. ``"hand"``: the palm
-            where it is, so only finger joints move a finger point. ``"world"``: the palm's
-            home pose (:meth:`~qpretarget.models.RobotModel.home_hand_pose`), fixed to the
-            base, so the wrist joints also move the fingertips toward their targets, as a
-            plain mink pipeline with world-frame targets does; only for a hand without an
-            arm (with an arm, the palm task places the palm). ``"auto"`` (default):
-            ``"world"`` for a hand without an arm that has wrist joints, else ``"hand"``.
-            Tracking errors are then measured in the same frame
-            (:meth:`~qpretarget.control.Controller.reached_points`).
+        point_frame: Where the hand-frame point targets are anchored. ``"hand"`` (default):
+            the palm where it is, so only finger joints move a finger point, as in the
+            paper. ``"world"``: the palm's home pose
+            (:meth:`~qpretarget.models.RobotModel.home_hand_pose`), fixed to the base, so
+            the wrist joints also move the fingertips toward their targets, as a plain mink
+            pipeline with world-frame targets does; only for a hand without an arm (with an
+            arm, the palm task places the palm). It trades the knuckles for the tips: on
+            the real landmarks (Menagerie hand, 5 iterations per frame) tips 0.28 against
+            0.66 mm, all finger points 3.8 against 2.3 mm, since the turned wrist carries
+            the MCPs and PIPs, which no task holds, off their targets. Errors are then
+            measured in that frame (:meth:`~qpretarget.control.Controller.reached_points`).
     """
 
     #: Whether DAQP starts from the previous step's active set. Measured on the benchmark's
@@ -144,7 +151,7 @@ class QPController(Controller):
                  max_velocity: float | np.ndarray | None = None, coupling: str | None = None,
                  coupling_law: Any = None, coupling_cost: float = 1.0,
                  collision: bool = False, solver_options: dict[str, Any] | None = None,
-                 persistent: bool = True, point_frame: str = "auto"):
+                 persistent: bool = True, point_frame: str = "hand"):
         super().__init__(robot)
         if not 0.0 < gain <= 1.0:
             raise InvalidParameter(f"gain must be in (0, 1] (fraction per iteration), got {gain}.")
