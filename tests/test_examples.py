@@ -17,6 +17,7 @@ EXAMPLES = ROOT / "examples"
     ("hand_shadow_keypoints.py", []),
     ("arm_hand_ur10_shadow.py", ["--duration", "2"]),
     ("compare_solvers.py", ["--duration", "1"]),
+    ("plain_mink_pipeline.py", ["--frames", "30"]),
 ])
 def test_example_runs_headless(script, extra):
     # The checkout first on the path, as `python -m pytest` has it for the tests themselves.
