@@ -112,8 +112,9 @@ class QPController(Controller):
             target, so converged solutions are unchanged. The default 3e-6 (a 1 rad step
             costs as much as a 1.7 mm tip error) keeps nearly singular fingers from taking
             steps the joint limits then cut short; chosen by a sweep on the real landmarks
-            (alpha 0.2, 5 iterations per frame): tip error 0.34 mm at mink's 1e-12, 0.29
-            at 1e-6 to 5e-6, 0.42 at 1e-7, and 0.35 at 1e-5.
+            (Menagerie hand, point frame world, alpha 0.2, 5 iterations per frame, no LM
+            damping): tip error 0.34 mm at mink's 1e-12, 0.29 at 1e-6 to 5e-6, 0.42 at
+            1e-7.
         limit_gain: :math:`\\gamma \\in (0, 1]` of the joint-limit bounds (mink's
             ``ConfigurationLimit`` gain).
         max_velocity: Joint speed bound [rad/s] (scalar or (nv,)), or None.
@@ -606,7 +607,6 @@ class WeightedQP(QPController):
             # q - q_posture]: one product gives the linear term, posture included.
             rows = np.zeros((3 * count + nv, nv))
             rows[3 * count:] = posture_weight * self.gain * np.eye(nv)
-            rows[: 3 * count] = buffers["point_rows"]
             errors = np.zeros(3 * count + nv)
             buffers.update(
                 rows=rows, point_rows=rows[: 3 * count], errors=errors,
