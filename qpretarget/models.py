@@ -27,7 +27,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from .exceptions import InvalidKeypointMap, ModelNotFound
+from .exceptions import InvalidKeypointMap, InvalidParameter, ModelNotFound
 from .keypoints import FINGER_CHAINS, FINGERS, KEYPOINT_INDEX, KEYPOINT_NAMES
 
 #: Built-in models, authored by this project, shipped in ``assets/``.
@@ -404,14 +404,32 @@ class RobotModel:
         return q
 
     def to_xml(self) -> str:
-        """The MJCF of the compiled model (``mj_saveLastXML``), for results files."""
+        """The MJCF of the compiled model (``mj_saveLastXML``), for results files.
+
+        MuJoCo keeps only the last model it loaded from XML; when another model was loaded
+        since, this one's file is loaded again (the same compiled model) and saved.
+
+        Example:
+            >>> hand = load_model("shadow_hand")
+            >>> _ = load_model("shadow_ur10")  # now the last model MuJoCo loaded
+            >>> "<mujoco" in hand.to_xml()
+            True
+        """
         import os
         import tempfile
 
         handle, path = tempfile.mkstemp(suffix=".xml")
         os.close(handle)
         try:
-            mujoco.mj_saveLastXML(path, self.model)
+            try:
+                mujoco.mj_saveLastXML(path, self.model)
+            except mujoco.FatalError:
+                if self.xml_path is None:
+                    raise InvalidParameter(
+                        f"The MJCF of {self.name} is gone: MuJoCo loaded another model since, "
+                        "and this one has no file to load again. Load it from a file "
+                        "(load_model(path)).") from None
+                mujoco.mj_saveLastXML(path, mujoco.MjModel.from_xml_path(str(self.xml_path)))
             return Path(path).read_text(encoding="utf-8")
         finally:
             os.unlink(path)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -145,3 +146,13 @@ def test_to_xml_round_trips(tmp_path):
     path = tmp_path / "saved.xml"
     path.write_text(robot.to_xml())
     assert mujoco.MjModel.from_xml_path(str(path)).nq == robot.nq
+
+
+def test_to_xml_survives_another_model_loaded_since():
+    """MuJoCo keeps only the last XML it loaded; a results file of an earlier model must
+    still get that model's MJCF."""
+    hand = load_model("shadow_hand")
+    arm = load_model("shadow_ur10")
+    hand_xml, arm_xml = hand.to_xml(), arm.to_xml()
+    assert mujoco.MjModel.from_xml_string(hand_xml).nq == hand.nq
+    assert mujoco.MjModel.from_xml_string(arm_xml).nq == arm.nq
