@@ -392,7 +392,8 @@ class RobotModel:
         out = np.empty(q.shape[:-1] + (len(self.sites), 3))
         for index in np.ndindex(q.shape[:-1]):
             self.forward(data, q[index])
-            position, rotation = fixed_frame or self.hand_pose(data)
+            position, rotation = (self.hand_pose(data) if fixed_frame is None
+                                  else fixed_frame)
             out[index] = (self.keypoint_positions(data) - position) @ rotation
         return out
 

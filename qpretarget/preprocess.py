@@ -113,11 +113,7 @@ class Preprocessor:
         self.scaler = FingerScaler.from_robot_points(self.reference_points)
         self._fixed_hpe_to_world = hpe_to_world
         self.hpe_to_world = hpe_to_world
-        import mujoco
-
-        data = mujoco.MjData(robot.model)
-        robot.forward(data, robot.initial_q())
-        self.home_palm_pose = robot.hand_pose(data)
+        self.home_palm_pose = robot.home_hand_pose()
         self.stats = PreprocessStats()
         self.last: Targets | None = None
         self.last_unfiltered: np.ndarray | None = None

@@ -187,7 +187,10 @@ class Retargeter:
             iterator = tqdm(iterator, desc="retarget", unit="step",
                             disable=None if progress is None else False)
         data = self._data
-        world_targets = self.controller.point_frame == "world"
+        # The frame the controller places the hand-frame targets in: fixed (point_frame
+        # "world", the palm's home pose) or the palm as it is at each step (None).
+        fixed_frame = (self.controller.target_frame(data)
+                       if self.controller.point_frame == "world" else None)
         for k in iterator:
             while next_reading < len(delivered_t) and delivered_t[next_reading] <= times[k] + 1e-9:
                 self.update(delivered[next_reading], float(delivered_t[next_reading]))
@@ -205,10 +208,7 @@ class Retargeter:
                 if self.targets.has_palm_pose:
                     palm_target_log[k, 0] = self.targets.palm_position
                     palm_target_log[k, 1:] = self.targets.palm_rotation
-                # The frame the controller places the hand-frame targets in: the palm as
-                # it is, or (point_frame "world") the palm's home pose.
-                origin, axes = (self.controller.target_frame(data) if world_targets
-                                else (position, rotation))
+                origin, axes = (position, rotation) if fixed_frame is None else fixed_frame
                 desired_log[k] = origin + self.targets.hand_points @ axes.T
                 targets_log[k, tracked] = desired_log[k, tracked]
                 if self.preprocessor.last_unfiltered is not None:
