@@ -19,8 +19,8 @@ import sys
 import mink
 import numpy as np
 
-from qpretarget.bench import find_shared
-from qpretarget.bench_stream import LANDMARKS, MENAGERIE_HAND, record_stream
+from qpretarget.apps.bench_stream import record_stream
+from qpretarget.apps.shared import LANDMARKS, MENAGERIE_HAND, find_shared
 from qpretarget.keypoints import DIP_POINTS, FINGERS, TIP_POINTS
 from qpretarget.tasks import DipTask, FingertipTask
 

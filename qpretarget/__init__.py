@@ -13,9 +13,12 @@ from .exceptions import QPRetargetError, QPRetargetWarning
 from .models import KeypointMap, RobotModel, load_model
 from .results import RetargetResult
 from .retarget import Retargeter
+from .solvers import HierarchicalIKSolver, IKSolver, solve_hierarchy, solve_ik
 from .targets import Targets
 
 __all__ = [
+    "HierarchicalIKSolver",
+    "IKSolver",
     "KeypointMap",
     "QPRetargetError",
     "QPRetargetWarning",
@@ -25,4 +28,6 @@ __all__ = [
     "Targets",
     "__version__",
     "load_model",
+    "solve_hierarchy",
+    "solve_ik",
 ]

@@ -2,6 +2,8 @@
 
 import sys
 
-from .cli import main
+# An entry point, like the ``qpretarget`` script: it may import the applications, which
+# the library core never does.
+from .apps.cli import main
 
 sys.exit(main())

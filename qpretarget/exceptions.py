@@ -2,15 +2,55 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 
 # The task and limit errors below also derive from mink's own, so code written for mink
 # (``except mink.exceptions.TargetNotSet``) keeps working with our tasks.
 from mink import exceptions as _mink
 
+#: The placeholder for an argument's name in the message of an error about that argument.
+OPTION = "{option}"
+
 
 class QPRetargetError(Exception):
-    """Root of every error raised by qpretarget."""
+    """Root of every error raised by qpretarget.
+
+    An error about one argument can say which with ``parameter=``: its message is then
+    written with ``{option}`` wherever the argument is named. ``str(error)`` names it as
+    the Python API does (``fps``); :meth:`message_for` names it the way the caller knows it,
+    e.g. as the command line's ``--fps``. ``parameter`` is None for every other error.
+
+    Example:
+        >>> error = QPRetargetError("No frame rate: pass {option}=... in Hz.", parameter="fps")
+        >>> str(error), error.parameter
+        ('No frame rate: pass fps=... in Hz.', 'fps')
+        >>> error.message_for("--fps")
+        'No frame rate: pass --fps=... in Hz.'
+    """
+
+    parameter: str | None = None
+    _template: str | None = None
+
+    def __init__(self, *args: object, parameter: str | None = None):
+        if parameter is not None and args and isinstance(args[0], str):
+            self.parameter = parameter
+            self._template = args[0]
+            args = (args[0].replace(OPTION, parameter), *args[1:])
+        super().__init__(*args)
+
+    def message_for(self, option: str) -> str:
+        """The message with the argument named ``option`` (the message itself when the
+        error is about no single argument).
+
+        Example:
+            >>> InvalidParameter("{option} must be > 0.", parameter="alpha").message_for(
+            ...     "--alpha")
+            '--alpha must be > 0.'
+        """
+        if self._template is None:
+            return str(self)
+        return self._template.replace(OPTION, option)
 
 
 class QPRetargetWarning(UserWarning):
@@ -26,26 +66,56 @@ def _listing(names: Iterable[str], limit: int = 40) -> str:
 
 
 class ModelNotFound(QPRetargetError):
-    """A model name or path does not resolve to an MJCF file."""
+    """A model name or path does not resolve to a model that loads.
 
-    def __init__(self, name: str, known: Iterable[str]):
+    The subclasses say why when a file was meant: :class:`ModelFileNotFound` (there is no
+    such file) and :class:`InvalidModelFile` (MuJoCo cannot compile it).
+    """
+
+    def __init__(self, name: str, known: Iterable[str], message: str | None = None):
         self.name = name
         self.known = sorted(known)
         super().__init__(
-            f"Unknown model {name!r}. Use a built-in model ({_listing(self.known)}) "
-            "or the path of an MJCF file ending in .xml."
+            message or f"Unknown model {name!r}. Use a built-in model "
+            f"({_listing(self.known)}) or the path of an MJCF file ending in .xml."
         )
+
+
+class ModelFileNotFound(ModelNotFound, FileNotFoundError):
+    """The path of an MJCF file was given, and there is no file there (also a
+    FileNotFoundError)."""
+
+    def __init__(self, path: str, known: Iterable[str]):
+        super().__init__(
+            path, known,
+            f"No such file: the model {path!r} (resolved to {os.path.abspath(path)}) does "
+            "not exist. Check the path (relative paths start from the current directory), "
+            f"or use a built-in model ({_listing(sorted(known))}).")
+
+
+class InvalidModelFile(ModelNotFound):
+    """An MJCF file exists but MuJoCo cannot compile it; the message carries MuJoCo's."""
+
+    def __init__(self, path: str, reason: str, known: Iterable[str] = ()):
+        # MuJoCo's messages span lines; one line reads better after "error:".
+        self.reason = " ".join(line.strip() for line in str(reason).splitlines()
+                               if line.strip())
+        super().__init__(
+            path, known,
+            f"MuJoCo could not compile the model {path}: {self.reason}. Fix the MJCF file "
+            "(it must load with mujoco.MjModel.from_xml_path).")
 
 
 class InvalidKeypointMap(QPRetargetError):
     """A keypoint map names a site or body the model does not have, or is malformed."""
 
-    def __init__(self, message: str, missing: str | None = None, available: Iterable[str] = ()):
+    def __init__(self, message: str, missing: str | None = None, available: Iterable[str] = (),
+                 *, parameter: str | None = None):
         self.missing = missing
         self.available = sorted(available)
         if self.available:
             message += f" The model has: {_listing(self.available)}."
-        super().__init__(message)
+        super().__init__(message, parameter=parameter)
 
 
 class InvalidKeypoints(QPRetargetError):
@@ -83,10 +153,6 @@ class SolverNotInstalled(QPRetargetError):
             f"QP solver {solver!r} is not installed (installed: {_listing(self.available)}). "
             f"Install it, e.g. `pip install qpsolvers[{solver}]`."
         )
-
-
-class JointLimitClampWarning(QPRetargetWarning):
-    """A controller's raw output left the joint limits and was clamped back."""
 
 
 class NonFiniteInput(InvalidKeypoints, ValueError):
@@ -207,3 +273,27 @@ class PeerNotInstalled(QPRetargetError, ImportError):
 
 class PeerAssetsNotFound(QPRetargetError, FileNotFoundError):
     """A peer's robot description (e.g. the dex-urdf Shadow Hand URDF) cannot be found."""
+
+
+class NoSolutionFound(QPRetargetError, _mink.NoSolutionFound):
+    """A QP solve found no solution (also mink's ``NoSolutionFound``).
+
+    Attributes:
+        solver: The solver's name.
+        result: What the back-end returned (a ``QPResult``: its ``status`` says why), or
+            None.
+    """
+
+    def __init__(self, solver: str, result: object = None):
+        self.solver = solver
+        self.result = result
+        status = getattr(result, "status", "")
+        Exception.__init__(
+            self,
+            f"QP solver {solver} failed to find a solution{f' ({status})' if status else ''}."
+            " Check that the limits and hard constraints can be met together, or try another"
+            " solver.")
+
+
+class SolverFailureWarning(QPRetargetWarning):
+    """A QP solve failed inside the control loop; the configuration was held."""

@@ -73,7 +73,8 @@ def _check_alpha(alpha: float) -> float:
     alpha = float(alpha)
     if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
         raise InvalidParameter(
-            f"alpha must be in (0, 1] (1 = no filtering; the paper uses 0.2), got {alpha}."
+            "{option} must be in (0, 1] (1 = no filtering; the paper uses 0.2), got "
+            f"{alpha}.", parameter="alpha"
         )
     return alpha
 
@@ -285,7 +286,8 @@ class OneEuroFilter:
             value = float(value)
             ok = value > 0.0 if lowest == "> 0" else value >= 0.0
             if not (math.isfinite(value) and ok):
-                raise InvalidParameter(f"{name} must be finite and {lowest}, got {value}.")
+                raise InvalidParameter(f"{{option}} must be finite and {lowest}, got {value}.",
+                                       parameter=name)
         self.min_cutoff = float(min_cutoff)
         self.beta = float(beta)
         self.d_cutoff = float(d_cutoff)

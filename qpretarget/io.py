@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .exceptions import (
+    OPTION,
     InputFileNotFound,
     InvalidInputFile,
     InvalidKeypoints,
@@ -134,14 +135,19 @@ def _check_times(t: object, n: int, label: str, error: type[Exception]) -> np.nd
     return times
 
 
-def _check_fps(value: object, label: str, error: type[Exception]) -> float:
-    """Return value as a positive finite float, or raise ``error``."""
+def _check_fps(value: object, label: str, error: type[Exception],
+               parameter: str | None = None) -> float:
+    """Return value as a positive finite float, or raise ``error`` (about ``parameter``,
+    when the value is an argument of that name)."""
+    keywords = {} if parameter is None else {"parameter": parameter}
     array = np.asarray(value)
     if array.ndim != 0 or not np.issubdtype(array.dtype, np.number):
-        raise error(f"{label} must be a single number of frames per second, got {value!r}.")
+        raise error(f"{label} must be a single number of frames per second, got {value!r}.",
+                    **keywords)
     rate = float(array)
     if not math.isfinite(rate) or rate <= 0:
-        raise error(f"{label} must be a positive number of frames per second, got {rate}.")
+        raise error(f"{label} must be a positive number of frames per second, got {rate}.",
+                    **keywords)
     return rate
 
 
@@ -187,7 +193,7 @@ def read_keypoints(path: str | Path, fps: float | None = None) -> KeypointSequen
     """
     path = Path(path)
     if fps is not None:
-        fps = _check_fps(fps, "The fps argument", InvalidParameter)
+        fps = _check_fps(fps, OPTION, InvalidParameter, parameter="fps")
     if not path.exists():
         raise InputFileNotFound(
             f"No keypoint file at {path} (resolved to {path.resolve()}). Check the path; "
@@ -203,7 +209,8 @@ def read_keypoints(path: str | Path, fps: float | None = None) -> KeypointSequen
     raise InvalidInputFile(
         f"{path}: unknown extension {suffix or '(none)'!r}. qpretarget reads "
         f"{', '.join(SUPPORTED_SUFFIXES)}: an .npz in {_PLAIN_HELP}, or in {_MEDIAPIPE_HELP}; "
-        "or a pickled list of (21, 3) arrays with fps=. Convert the file to one of these."
+        f"or a pickled list of (21, 3) arrays with {OPTION}=... Convert the file to one of "
+        "these.", parameter="fps"
     )
 
 
@@ -214,8 +221,8 @@ def _resolve_fps(stored: object | None, given: float | None, path: Path) -> floa
     rate = _check_fps(stored, f"{path}: the stored 'fps'", InvalidInputFile)
     if given is not None and not math.isclose(rate, given, rel_tol=1e-6):
         raise InvalidParameter(
-            f"fps={given} disagrees with the fps={rate} stored in {path}. Drop the fps "
-            "argument to use the file's rate, or fix the file."
+            f"{OPTION}={given} disagrees with the fps={rate} stored in {path}. Leave "
+            f"{OPTION} out to use the file's rate, or fix the file.", parameter="fps"
         )
     return rate
 
@@ -252,8 +259,8 @@ def _read_npz(path: Path, fps: float | None) -> KeypointSequence:
         else:
             raise InvalidInputFile(
                 f"{path} has 'keypoints' but neither 't' nor 'fps' (keys in the file: "
-                f"{', '.join(keys)}). Save the frame times as 't', or pass "
-                "read_keypoints(path, fps=...)."
+                f"{', '.join(keys)}). Save the frame times as 't', or give the frame rate "
+                f"with {OPTION}=...", parameter="fps"
             )
         valid = arrays.get("valid")
         if valid is not None and np.shape(valid) != (len(keypoints),):
@@ -266,7 +273,8 @@ def _read_npz(path: Path, fps: float | None) -> KeypointSequence:
         if rate is None:
             raise InvalidInputFile(
                 f"{path} has MediaPipe 'world_landmarks' but no 'fps' (keys in the file: "
-                f"{', '.join(keys)}). Pass read_keypoints(path, fps=...)."
+                f"{', '.join(keys)}). Give the frame rate with {OPTION}=...",
+                parameter="fps"
             )
         valid = None
         if "detected" in arrays:
@@ -292,8 +300,8 @@ def _read_npz(path: Path, fps: float | None) -> KeypointSequence:
 def _read_pickle(path: Path, fps: float | None) -> KeypointSequence:
     if fps is None:
         raise InvalidParameter(
-            f"{path} is a pickled list of frames, which stores no frame rate: pass "
-            "read_keypoints(path, fps=...) with the rate of the recording in Hz."
+            f"{path} is a pickled list of frames, which stores no frame rate: pass it as "
+            f"{OPTION}=... (the rate of the recording in Hz).", parameter="fps"
         )
     try:
         with path.open("rb") as stream:
@@ -355,9 +363,10 @@ def write_keypoints(path: str | Path, seq: KeypointSequence) -> Path:
         ([0.0, 0.5], None)
     """
     path = Path(path)
-    if path.suffix.lower() != ".npz":
+    if path.suffix != ".npz":
         # numpy would silently append .npz; make the caller choose the real name.
-        raise InvalidParameter(f"Keypoint files are written as .npz; {path} ends otherwise.")
+        raise InvalidParameter(f"Keypoint files are written as .npz (in lower case); {path} "
+                               "ends otherwise.")
     if not path.parent.is_dir():
         raise InvalidParameter(f"The folder {path.parent} does not exist; create it first.")
     arrays = {"keypoints": seq.keypoints, "t": seq.t, "valid": np.asarray(seq.valid, dtype=bool)}

@@ -27,7 +27,13 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from .exceptions import InvalidKeypointMap, InvalidParameter, ModelNotFound
+from .exceptions import (
+    InvalidKeypointMap,
+    InvalidModelFile,
+    InvalidParameter,
+    ModelFileNotFound,
+    ModelNotFound,
+)
 from .keypoints import FINGER_CHAINS, FINGERS, KEYPOINT_INDEX, KEYPOINT_NAMES
 
 #: Built-in models, authored by this project, shipped in ``assets/``.
@@ -405,17 +411,52 @@ class RobotModel:
         return q
 
     def to_xml(self) -> str:
-        """The MJCF of the compiled model (``mj_saveLastXML``), for results files.
+        """The MJCF of the compiled model, for results files (``model_xml`` of OUT.npz).
 
-        MuJoCo keeps only the last model it loaded from XML; when another model was loaded
-        since, this one's file is loaded again (the same compiled model) and saved.
+        It is MuJoCo's own (``mj_saveLastXML``, one file with the includes inlined) with
+        two changes, so that it compiles to this model wherever it is read:
+
+        * the joint ranges are written in full (``repr``) precision, so compiling it gives
+          ``model.jnt_range`` bit for bit (MuJoCo writes six digits, up to 5e-6 rad off);
+        * files (meshes, textures, height fields, skins) are named by the keys of
+          :meth:`xml_assets` and the compiler's ``meshdir``, ``texturedir`` and ``assetdir``
+          are dropped, so no path of this machine is stored and
+          ``mujoco.MjModel.from_xml_string(xml, assets=robot.xml_assets())`` loads it
+          from any folder. A model without files needs no assets.
+
+        Other numbers keep MuJoCo's six significant digits. MuJoCo keeps only the last
+        model it loaded from XML; when another model was loaded since, this one's file is
+        loaded again (the same compiled model) and saved.
 
         Example:
             >>> hand = load_model("shadow_hand")
             >>> _ = load_model("shadow_ur10")  # now the last model MuJoCo loaded
-            >>> "<mujoco" in hand.to_xml()
+            >>> compiled = mujoco.MjModel.from_xml_string(hand.to_xml())
+            >>> bool(np.array_equal(compiled.jnt_range, hand.model.jnt_range))
             True
         """
+        return _portable_mjcf(self._saved_xml(), self.model, self._file_folder(),
+                              self.name)[0]
+
+    def xml_assets(self) -> dict[str, bytes]:
+        """The files :meth:`to_xml` names, as ``{name: content}``: what
+        ``mujoco.MjModel.from_xml_string(xml, assets=...)`` needs besides the text.
+
+        Results files store them as ``model_assets`` (see :mod:`qpretarget.results`).
+
+        Example:
+            >>> load_model("shadow_hand").xml_assets()  # capsules and boxes: no files
+            {}
+        """
+        return _portable_mjcf(self._saved_xml(), self.model, self._file_folder(),
+                              self.name)[1]
+
+    def _file_folder(self) -> Path | None:
+        """The folder the MJCF's relative file names start from (its file's folder)."""
+        return self.xml_path.resolve().parent if self.xml_path is not None else None
+
+    def _saved_xml(self) -> str:
+        """``mj_saveLastXML`` of this model, loading its file again when needed."""
         import os
         import tempfile
 
@@ -436,6 +477,112 @@ class RobotModel:
             os.unlink(path)
 
 
+#: MJCF elements that name files: the attributes that do, and the compiler attribute
+#: holding the folder they are relative to (``assetdir`` stands in for both folders).
+_FILE_ELEMENTS: dict[str, tuple[tuple[str, ...], str]] = {
+    "mesh": (("file",), "meshdir"),
+    "skin": (("file",), "meshdir"),
+    "hfield": (("file",), "meshdir"),
+    "texture": (("file", "fileright", "fileleft", "fileup", "filedown", "filefront",
+                 "fileback"), "texturedir"),
+}
+_FOLDER_ATTRIBUTES = ("meshdir", "texturedir", "assetdir")
+
+
+def _portable_mjcf(xml: str, model: mujoco.MjModel, folder: Path | None,
+                   label: str) -> tuple[str, dict[str, bytes]]:
+    """MuJoCo's saved MJCF made exact in its joint ranges and free of file paths.
+
+    Returns the new text and the files it names, by the names it gives them (each file's
+    own name, numbered when two files share one).
+    """
+    from xml.etree import ElementTree
+
+    root = ElementTree.fromstring(xml)
+    folders: dict[str, str] = {}
+    compiler = root.find("compiler")
+    if compiler is not None:
+        for attribute in _FOLDER_ATTRIBUTES:
+            if attribute in compiler.attrib:
+                folders[attribute] = compiler.attrib.pop(attribute)
+    assets: dict[str, bytes] = {}
+    names: dict[Path, str] = {}
+    for element in root.iter():
+        if element.tag not in _FILE_ELEMENTS:
+            continue
+        attributes, folder_attribute = _FILE_ELEMENTS[element.tag]
+        subfolder = folders.get(folder_attribute, folders.get("assetdir", ""))
+        for attribute in attributes:
+            value = element.get(attribute)
+            if not value:
+                continue
+            source = _asset_file(value, subfolder, folder, label)
+            if source not in names:
+                name = source.name
+                count = 1
+                while name in assets:
+                    name = f"{source.stem}_{count}{source.suffix}"
+                    count += 1
+                try:
+                    assets[name] = source.read_bytes()
+                except OSError as error:
+                    raise InvalidParameter(
+                        f"The model {label} uses the file {source}, which cannot be read "
+                        f"({error.strerror or error}). Results files carry the model's "
+                        "files; restore it, or load the model again.") from None
+                names[source] = name
+            element.set(attribute, names[source])
+    worldbody = root.find("worldbody")
+    if worldbody is not None:
+        _write_exact_ranges(worldbody, model)
+    return ElementTree.tostring(root, encoding="unicode") + "\n", assets
+
+
+def _asset_file(value: str, subfolder: str, folder: Path | None, label: str) -> Path:
+    """Where MuJoCo finds a file named ``value`` in an MJCF file of ``folder``."""
+    path = Path(value)
+    if not path.is_absolute():
+        path = Path(subfolder) / path
+    if not path.is_absolute():
+        if folder is None:
+            raise InvalidParameter(
+                f"The model {label} names the file {value!r} relative to an MJCF file it "
+                "was not loaded from. Load the model from its file (load_model(path)).")
+        path = folder / path
+    return path.resolve()
+
+
+def _joint_elements(body):
+    """The joint elements of ``body`` and its descendants, in MuJoCo's joint order: a
+    body's own joints, then its children's, depth first."""
+    for child in body:
+        if child.tag in ("joint", "freejoint"):
+            yield child
+    for child in body:
+        if child.tag in ("body", "frame"):
+            yield from _joint_elements(child)
+
+
+def _write_exact_ranges(worldbody, model: mujoco.MjModel) -> None:
+    """Set every limited joint's ``range`` to ``model.jnt_range`` in full precision.
+
+    Joints are matched by name; unnamed ones by their place in the body tree (MuJoCo's
+    joint order), when the tree holds exactly the model's joints.
+    """
+    elements = list(_joint_elements(worldbody))
+    in_order = len(elements) == model.njnt
+    for index, element in enumerate(elements):
+        name = element.get("name")
+        if name:
+            joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        else:
+            joint = index if in_order else -1
+        if joint < 0 or element.tag == "freejoint" or not model.jnt_limited[joint]:
+            continue
+        low, high = (float(value) for value in model.jnt_range[joint])
+        element.set("range", f"{low!r} {high!r}")
+
+
 def _default_map(model: mujoco.MjModel, label: str) -> KeypointMap:
     site_names = set(_names(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite))
     if set(KEYPOINT_NAMES) <= site_names:
@@ -448,8 +595,10 @@ def _default_map(model: mujoco.MjModel, label: str) -> KeypointMap:
             return candidate
     raise InvalidKeypointMap(
         f"Model {label} has no sites named after the 21 keypoints and matches no shipped map "
-        f"({', '.join(BUILTIN_MAPS)}). Pass keypoint_map= (a JSON file; see KeypointMap).",
-        available=sorted(site_names))
+        f"({', '.join(BUILTIN_MAPS)}). Give its keypoint map with {{option}}=... (a shipped "
+        "map's name, or a JSON file that maps each keypoint to a site, or to a body and an "
+        "offset; the form is in the KeypointMap docstring).",
+        available=sorted(site_names), parameter="keypoint_map")
 
 
 def load_model(name: str | Path, keypoint_map: str | Path | Mapping[str, Any] |
@@ -470,12 +619,16 @@ def load_model(name: str | Path, keypoint_map: str | Path | Mapping[str, Any] |
         path = assets_dir() / BUILTIN_MODELS[label]
     else:
         path = Path(label)
-        if path.suffix.lower() != ".xml" or not path.is_file():
+        if path.suffix.lower() != ".xml":
             raise ModelNotFound(label, BUILTIN_MODELS)
+        if not path.exists():
+            raise ModelFileNotFound(label, BUILTIN_MODELS)
+        if not path.is_file():
+            raise ModelNotFound(label, BUILTIN_MODELS,
+                                f"The model {label!r} is a folder, not an MJCF file.")
     try:
         model = mujoco.MjModel.from_xml_path(str(path))
     except ValueError as error:
-        raise ModelNotFound(f"{label} (MuJoCo could not compile it: {error})",
-                            BUILTIN_MODELS) from error
+        raise InvalidModelFile(label, str(error), BUILTIN_MODELS) from error
     kmap = _default_map(model, label) if keypoint_map is None else KeypointMap.load(keypoint_map)
     return RobotModel(label, model, kmap, xml_path=path)

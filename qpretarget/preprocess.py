@@ -100,7 +100,8 @@ class Preprocessor:
                  keypoint_filter: str | ArrayFilter | None = None,
                  filter_params: dict[str, Any] | None = None):
         if not 0.0 < alpha <= 1.0:
-            raise InvalidParameter(f"alpha must be in (0, 1] (1 = no filtering), got {alpha}.")
+            raise InvalidParameter(f"{{option}} must be in (0, 1] (1 = no filtering), got {alpha}.",
+                                   parameter="alpha")
         self.robot = robot
         self.alpha = float(alpha)
         self.pose_alpha = self.alpha if pose_alpha is None else float(pose_alpha)

@@ -12,10 +12,18 @@ Keys (the contract; readers may rely on them, new keys may be added):
 ``robot_points``          (K, 21, 3) the robot's keypoint sites by forward kinematics of q
 ``site_names``            (21,) robot point behind each keypoint (site or body+offset)
 ``model``                 model name or path
-``model_xml``             MJCF of the compiled model
+``model_xml``             MJCF of the compiled model: it compiles to the run's joint
+                          ranges exactly, and names its files (meshes, textures) by
+                          the keys of ``model_assets``, without folders
+``model_assets``          (B,) uint8: a zip archive of those files (empty for a model
+                          without files); see "Reading a results file" below
 ``step_time``             (K,) wall seconds spent in the controller's step
 ``hpe_t``, ``keypoints``  the input as read: (N,), (N, 21, 3)
-``settings``              JSON string of every setting of the run
+``settings``              JSON string of every setting of the run; ``settings["config"]``
+                          is the :class:`~qpretarget.config.RetargeterConfig` as a dict
+                          (null when it held an object, such as a filter object), from
+                          which ``Retargeter(config=...)`` or ``qpretarget retarget
+                          --config`` rebuilds the run
 ``palm_pose``             (K, 4, 3) the hand frame's world pose: position, then rotation rows
 ``palm_target``           (K, 4, 3) the palm pose the arm tracks (NaN when not tracked)
 ``desired_unfiltered``    (K, 21, 3) ``desired`` without the low-pass filter (for lag)
@@ -24,18 +32,34 @@ Keys (the contract; readers may rely on them, new keys may be added):
 
 Hand-frame targets are placed in the world with the palm pose of ``q`` at the same step, so
 ``robot_points - targets`` is the finger tracking error, whatever the arm's error.
+
+Reading a results file with numpy and MuJoCo only (no qpretarget)::
+
+    import io, zipfile
+    import mujoco, numpy as np
+
+    with np.load("out.npz") as out:
+        with zipfile.ZipFile(io.BytesIO(out["model_assets"].tobytes())) as archive:
+            assets = {name: archive.read(name) for name in archive.namelist()}
+        model = mujoco.MjModel.from_xml_string(str(out["model_xml"]), assets=assets)
+        # model.jnt_range equals out["lower"] / out["upper"] on the limited joints
+
+With qpretarget, :meth:`RetargetResult.compile_model` does the same. Files written before
+``model_assets`` existed lack the key; read them as having no files.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .exceptions import InvalidInputFile
+from .exceptions import InvalidInputFile, InvalidParameter
 
 REQUIRED_KEYS = ("t", "q", "joint_names", "targets", "robot_points", "site_names", "model",
                  "model_xml", "step_time", "hpe_t", "keypoints", "settings")
@@ -66,6 +90,7 @@ class RetargetResult:
     model_xml: str = ""
     settings: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    model_assets: dict[str, bytes] = field(default_factory=dict)
 
     @classmethod
     def empty(cls, nq: int, joint_names) -> RetargetResult:
@@ -75,8 +100,17 @@ class RetargetResult:
                    np.asarray([""] * 21), np.zeros(0), np.zeros(0), np.zeros((0, 21, 3)))
 
     def save(self, path: str | Path) -> Path:
-        """Write the result as a compressed ``.npz`` (the OUT.npz contract)."""
+        """Write the result as a compressed ``.npz`` (the OUT.npz contract).
+
+        Raises:
+            InvalidParameter: ``path`` does not end in ``.npz`` (numpy would add the
+                suffix, and the file would not be where the caller said).
+        """
         path = Path(path)
+        if path.suffix != ".npz":
+            raise InvalidParameter(
+                f"Results files are .npz archives; {path} ends otherwise (numpy would write "
+                f"{path}.npz). Give a name ending in .npz, in lower case.")
         if path.parent and not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
@@ -85,8 +119,41 @@ class RetargetResult:
             site_names=np.asarray(self.site_names, dtype=str), model=np.asarray(self.model),
             model_xml=np.asarray(self.model_xml), step_time=self.step_time, hpe_t=self.hpe_t,
             keypoints=self.keypoints, settings=np.asarray(json.dumps(self.settings)),
-            **self.extra)
+            model_assets=_zip_files(self.model_assets), **self.extra)
         return path
+
+    @property
+    def config(self) -> Any:
+        """The run's :class:`~qpretarget.config.RetargeterConfig` (from
+        ``settings["config"]``), or None when the settings hold none.
+
+        Example:
+            >>> from qpretarget import Retargeter
+            >>> from qpretarget.synth import sample_hpe, slow_trajectory
+            >>> retargeter = Retargeter("shadow_hand", controller="clik-single")
+            >>> result = retargeter.run(*sample_hpe(slow_trajectory(duration=0.2), rate=10.0))
+            >>> result.config == retargeter.config
+            True
+        """
+        from .config import RetargeterConfig
+
+        data = self.settings.get("config")
+        return None if data is None else RetargeterConfig.from_dict(data)
+
+    def compile_model(self):
+        """The ``mujoco.MjModel`` of ``model_xml`` with ``model_assets``, from any folder.
+
+        Example:
+            >>> from qpretarget.models import load_model
+            >>> robot = load_model("shadow_hand")
+            >>> result = RetargetResult.empty(robot.nq, robot.joint_names)
+            >>> result.model_xml = robot.to_xml()
+            >>> result.compile_model().nq
+            24
+        """
+        import mujoco
+
+        return mujoco.MjModel.from_xml_string(self.model_xml, assets=dict(self.model_assets))
 
     @classmethod
     def load(cls, path: str | Path) -> RetargetResult:
@@ -96,10 +163,29 @@ class RetargetResult:
             if missing:
                 raise InvalidInputFile(
                     f"{path} is not a qpretarget results file: it lacks {', '.join(missing)}.")
-            known = set(REQUIRED_KEYS) | {"desired"}
+            known = set(REQUIRED_KEYS) | {"desired", "model_assets"}
             desired = data["desired"] if "desired" in data.files else data["targets"]
+            assets = (_unzip_files(data["model_assets"]) if "model_assets" in data.files
+                      else {})
             return cls(data["t"], data["q"], data["joint_names"], data["targets"], desired,
                        data["robot_points"], data["site_names"], data["step_time"],
                        data["hpe_t"], data["keypoints"], str(data["model"]),
                        str(data["model_xml"]), json.loads(str(data["settings"])),
-                       {k: data[k] for k in data.files if k not in known})
+                       {k: data[k] for k in data.files if k not in known}, assets)
+
+
+def _zip_files(files: dict[str, bytes]) -> np.ndarray:
+    """A zip archive of ``files`` as a uint8 array (stored, not deflated: the npz is)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as archive:
+        for name in sorted(files):
+            # A fixed date, so that the same files give the same bytes.
+            archive.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)),
+                             files[name])
+    return np.frombuffer(buffer.getvalue(), dtype=np.uint8)
+
+
+def _unzip_files(array: np.ndarray) -> dict[str, bytes]:
+    """The files of an archive written by :func:`_zip_files`."""
+    with zipfile.ZipFile(io.BytesIO(np.asarray(array, dtype=np.uint8).tobytes())) as archive:
+        return {name: archive.read(name) for name in archive.namelist()}

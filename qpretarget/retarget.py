@@ -13,19 +13,21 @@ Example:
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
+from .config import RetargeterConfig, keypoint_map_to_dict
 from .control import make_controller
 from .control.base import Controller
 from .exceptions import InvalidParameter
 from .filters import ArrayFilter
-from .keypoints import NUM_KEYPOINTS, check_sequence
+from .keypoints import NUM_KEYPOINTS, TIP_POINTS, check_sequence
 from .models import KeypointMap, RobotModel, load_model
 from .preprocess import Preprocessor
 from .results import RetargetResult
@@ -38,10 +40,17 @@ class Retargeter:
     control rate; the controller keeps converging toward the last targets between readings.
     :meth:`run` does both for a recorded stream.
 
+    Everything it is built from is a :class:`~qpretarget.config.RetargeterConfig`
+    (:attr:`config`): pass one (or its dict, or a JSON file's path) as ``config``, and the
+    other arguments change single settings of it. An argument left at None keeps the
+    configuration's value, whose defaults are: ``shadow_ur10``, ``qp-weighted`` with DAQP,
+    alpha 0.2, 100 Hz.
+
     Args:
         robot: A :class:`RobotModel`, a built-in model name or an MJCF path.
-        controller: A registered controller name (``clik-single``, ``clik-augmented``,
-            ``clik-prioritized``, ...) or a :class:`Controller` instance.
+        controller: A registered controller name (``qp-weighted``, ``qp-hierarchy``,
+            ``mink-ik``, and the paper's baseline ``clik-single``, ``clik-augmented``,
+            ``clik-prioritized``) or a :class:`Controller` instance.
         alpha: Low-pass factor of the paper's eq. 2, in (0, 1].
         control_rate: Control steps per second [Hz].
         keypoint_map: Keypoint map for an external model (see :func:`load_model`).
@@ -52,46 +61,90 @@ class Retargeter:
             :class:`~qpretarget.preprocess.Preprocessor`).
         filter_params: Arguments of a filter given by name, e.g.
             ``{"min_cutoff": 0.5, "beta": 20.0}`` for ``"one-euro"``.
-        controller_params: Passed to the controller.
+        config: A :class:`~qpretarget.config.RetargeterConfig`, its dict or a JSON file's
+            path (``settings["config"]`` of a results file rebuilds that run).
+        controller_params: Parameters of the controller, over those of the configuration
+            (e.g. ``solver="osqp"``, ``iterations=3``).
+
+    Raises:
+        InvalidParameter: For a setting out of range (``error.parameter`` names it), or
+            controller parameters for a controller given as an instance.
 
     Example:
         >>> retargeter = Retargeter("shadow_ur10", controller="clik-single", alpha=0.5)
-        >>> retargeter.q.shape
-        (30,)
+        >>> retargeter.q.shape, retargeter.config.alpha
+        ((30,), 0.5)
+        >>> Retargeter(config=retargeter.config.to_dict()).config == retargeter.config
+        True
     """
 
-    def __init__(self, robot: RobotModel | str | Path = "shadow_ur10",
-                 controller: str | Controller = "clik-prioritized", alpha: float = 0.2,
-                 control_rate: float = 100.0,
+    def __init__(self, robot: RobotModel | str | Path | None = None,
+                 controller: str | Controller | None = None, alpha: float | None = None,
+                 control_rate: float | None = None,
                  keypoint_map: str | Path | Mapping[str, Any] | KeypointMap | None = None,
                  track_palm: bool | None = None, pose_alpha: float | None = None,
                  keypoint_filter: str | ArrayFilter | None = None,
-                 filter_params: dict[str, Any] | None = None,
+                 filter_params: dict[str, Any] | None = None, *,
+                 config: RetargeterConfig | Mapping[str, Any] | str | Path | None = None,
                  **controller_params: Any):
-        if control_rate <= 0:
-            raise InvalidParameter(f"control_rate must be positive [Hz], got {control_rate}.")
-        self.robot = robot if isinstance(robot, RobotModel) else load_model(robot, keypoint_map)
-        self.controller = (controller if isinstance(controller, Controller)
-                           else make_controller(controller, self.robot, **controller_params))
-        self.control_rate = float(control_rate)
+        base = RetargeterConfig.coerce(config, owner="Retargeter")
+        changes: dict[str, Any] = {}
+        robot_model = robot if isinstance(robot, RobotModel) else None
+        if robot_model is not None:
+            if keypoint_map is not None:
+                raise InvalidParameter(
+                    "{option} applies to a model given by name or path; this RobotModel "
+                    "has its keypoint map already (load_model(name, keypoint_map)).",
+                    parameter="keypoint_map")
+            changes["model"] = robot_model.name
+            changes["keypoint_map"] = _map_setting(robot_model.keypoint_map)
+        elif robot is not None:
+            changes["model"] = str(robot)
+        if keypoint_map is not None:
+            changes["keypoint_map"] = keypoint_map
+        instance = controller if isinstance(controller, Controller) else None
+        if instance is not None:
+            if controller_params:
+                raise InvalidParameter(
+                    f"Controller parameters ({', '.join(sorted(controller_params))}) apply to "
+                    "a controller given by name; this one is built already.")
+            changes["controller"] = instance.name
+            changes["controller_config"] = instance.config
+        elif controller is not None:
+            changes["controller"] = controller
+        for key, value in (("alpha", alpha), ("control_rate", control_rate),
+                           ("track_palm", track_palm), ("pose_alpha", pose_alpha),
+                           ("keypoint_filter", keypoint_filter),
+                           ("filter_params", filter_params)):
+            if value is not None:
+                changes[key] = value
+        #: The configuration this retargeter was built from (frozen; see RetargeterConfig).
+        self.config: RetargeterConfig = base.updated(controller_params, **changes)
+        config = self.config
+        self.robot = robot_model or load_model(config.model, config.keypoint_map)
+        self.controller = instance or make_controller(config.controller, self.robot,
+                                                      config.controller_config)
+        self.control_rate = config.control_rate
         self.dt = 1.0 / self.control_rate
-        self.track_palm = self.robot.has_arm if track_palm is None else bool(track_palm)
-        self.preprocessor = Preprocessor(self.robot, alpha=alpha, pose_alpha=pose_alpha,
-                                         keypoint_filter=keypoint_filter,
-                                         filter_params=filter_params)
+        self.track_palm = self.robot.has_arm if config.track_palm is None else config.track_palm
+        self.preprocessor = Preprocessor(self.robot, alpha=config.alpha,
+                                         pose_alpha=config.pose_alpha,
+                                         keypoint_filter=config.keypoint_filter,
+                                         filter_params=config.filter_params)
         self._data = mujoco.MjData(self.robot.model)
         self.q = self.robot.initial_q()
         self.controller.reset(self.q)
         self.targets = None
         self.settings: dict[str, Any] = {
             "model": self.robot.name, "controller": self.controller.name,
-            "alpha": alpha, "pose_alpha": self.preprocessor.pose_alpha,
+            "alpha": config.alpha, "pose_alpha": self.preprocessor.pose_alpha,
             "keypoint_filter": type(self.preprocessor.keypoint_filter).__name__,
-            "filter_params": dict(filter_params or {}),
+            "filter_params": dict(config.filter_params),
             "control_rate": self.control_rate, "track_palm": self.track_palm,
             "keypoint_map": self.robot.keypoint_map.source,
             "controller_params": {k: v for k, v in controller_params.items()
                                   if isinstance(v, (int, float, str, bool))},
+            "config": _config_data(config),
         }
 
     def reset(self, q: np.ndarray | None = None) -> None:
@@ -127,6 +180,28 @@ class Retargeter:
         self.robot.forward(self._data, self.q if q is None else q)
         return self.robot.keypoint_positions(self._data)
 
+    def tracking_error(self, keypoints: Sequence[int] = TIP_POINTS) -> float:
+        """Mean distance [m] of the robot's ``keypoints`` (default: the fingertips) at the
+        current configuration from their current targets, in the frame the controller
+        tracks them in; NaN before the first reading.
+
+        Example:
+            >>> from qpretarget.synth import HumanHand, fist
+            >>> retargeter = Retargeter("shadow_hand")
+            >>> _ = retargeter.update(HumanHand().keypoints(fist()))
+            >>> before = retargeter.tracking_error()
+            >>> for _ in range(20):
+            ...     _ = retargeter.step()
+            >>> bool(retargeter.tracking_error() < 0.1 * before)
+            True
+        """
+        if self.targets is None:
+            return float("nan")
+        points = list(keypoints)
+        reached = self.controller.reached_points(self.q)[points]
+        return float(np.mean(np.linalg.norm(reached - self.targets.hand_points[points],
+                                            axis=-1)))
+
     def run(self, hpe_t: np.ndarray, keypoints: np.ndarray, hpe_rate: float | None = None,
             duration: float | None = None, progress: bool | None = False) -> RetargetResult:
         """Retarget a recorded stream, stepping the controller at the control rate.
@@ -157,8 +232,9 @@ class Retargeter:
         if hpe_t.size == 0:
             raise InvalidParameter("The input holds no frames.")
         if hpe_rate is not None:
-            if hpe_rate <= 0:
-                raise InvalidParameter(f"hpe_rate must be positive [Hz], got {hpe_rate}.")
+            if not (math.isfinite(hpe_rate) and hpe_rate > 0):
+                raise InvalidParameter(f"{{option}} must be a positive rate [Hz], got {hpe_rate}.",
+                                       parameter="hpe_rate")
             ticks = np.arange(hpe_t[0], hpe_t[-1] + 1e-9, 1.0 / hpe_rate)
             chosen = np.searchsorted(hpe_t, ticks + 1e-9, side="right") - 1
             delivered_t, delivered = ticks, keypoints[chosen]
@@ -220,14 +296,30 @@ class Retargeter:
                         readings_delivered=int(len(delivered_t)),
                         readings_used=self.preprocessor.stats.used,
                         readings_skipped_non_finite=self.preprocessor.stats.skipped_non_finite,
-                        controller_stats={k: int(v) if isinstance(v, (int, np.integer)) else v
-                                          for k, v in self.controller.stats.items()})
+                        controller_stats=self.controller.stats.as_dict())
         return RetargetResult(
             t=times, q=q_log, joint_names=np.asarray(self.robot.joint_names),
             targets=targets_log, desired=desired_log, robot_points=points_log,
             site_names=np.asarray(site_names), step_time=step_time, hpe_t=hpe_t,
             keypoints=keypoints, model=str(self.robot.name), model_xml=self.robot.to_xml(),
-            settings=settings,
+            model_assets=self.robot.xml_assets(), settings=settings,
             extra={"lower": self.robot.lower, "upper": self.robot.upper,
                    "desired_unfiltered": unfiltered_log, "palm_pose": palm_log,
                    "palm_target": palm_target_log})
+
+
+def _map_setting(kmap: KeypointMap) -> dict[str, Any] | None:
+    """A model's keypoint map as a configuration holds it: None for the keypoint-named
+    sites (what load_model finds by itself), else the map in its JSON form."""
+    if kmap.entries == KeypointMap.from_sites().entries and kmap.hand_frame is None:
+        return None
+    return keypoint_map_to_dict(kmap)
+
+
+def _config_data(config: RetargeterConfig) -> dict[str, Any] | None:
+    """The configuration as data, or None when it holds an object with no data form (a
+    filter object, a coupling law of the caller's class)."""
+    try:
+        return config.to_dict()
+    except InvalidParameter:
+        return None

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from qpretarget.bench import bench_step, smooth_joint_trajectory
-from qpretarget.cli import main
+from qpretarget.apps.bench import SOLVE_API_ROW, bench_step, smooth_joint_trajectory
+from qpretarget.apps.cli import main
 from qpretarget.models import load_model
 
 KEYS = {"model", "controller", "solver", "median_us", "p99_us", "mink_median_us", "ratio"}
@@ -15,8 +15,15 @@ KEYS = {"model", "controller", "solver", "median_us", "p99_us", "mink_median_us"
 
 def test_rows_hold_the_contract_keys_and_agree_with_each_other():
     rows = bench_step(["shadow_hand"], solvers=["daqp"], steps=80, warmup=20)
-    assert [row["controller"] for row in rows] == ["mink-ik", "qp-weighted", "qp-hierarchy"]
+    assert [row["controller"] for row in rows] == ["mink-ik", "qp-weighted", "qp-hierarchy",
+                                                   SOLVE_API_ROW]
     mink_row = rows[0]
+    api_row = rows.pop()
+    # qpretarget.solve_ik against mink.solve_ik on a mink user's task list: the same
+    # velocities (measured 1e-12 here), timed side by side.
+    assert KEYS <= set(api_row)
+    assert api_row["same_solution_rel"] < 1e-9
+    assert np.isclose(api_row["ratio"], api_row["median_us"] / api_row["mink_median_us"])
     for row in rows:
         assert KEYS <= set(row)
         assert row["mink_median_us"] == mink_row["median_us"]
@@ -45,3 +52,27 @@ def test_bench_step_command_writes_json(tmp_path, capsys):
     assert "| qp-weighted | quadprog |" in capsys.readouterr().out
     rows = json.loads(out.read_text())
     assert isinstance(rows, list) and KEYS <= set(rows[0])
+
+
+def test_bench_step_leaves_the_warnings_filters_as_it_found_them():
+    """It silences qpsolvers' "Converted matrix" warning while it measures, and only then:
+    the caller's filters are the same afterwards, also when it fails."""
+    import warnings
+
+    import pytest
+
+    from qpretarget.exceptions import ModelNotFound
+
+    with warnings.catch_warnings():
+        # No controllers, so no control step (this test is about the filters alone): the
+        # medians of no times are NaN, which numpy warns about.
+        warnings.filterwarnings("ignore", "All-NaN slice", RuntimeWarning)
+        before = list(warnings.filters)
+        assert bench_step(["shadow_hand"], solvers=["daqp"], controllers=[], steps=5,
+                          warmup=1, solve_api=False) == []
+        added = [entry for entry in warnings.filters if entry not in before]
+        print(f"filters added by bench_step and left installed: {added}")
+        assert warnings.filters == before
+        with pytest.raises(ModelNotFound):
+            bench_step(["no_such_model"], solvers=["daqp"], steps=5, warmup=1)
+        assert warnings.filters == before

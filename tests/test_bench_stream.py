@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from conftest import shared_dir
 
-from qpretarget import bench_stream as bs
-from qpretarget.cli import main
+from qpretarget.apps import bench_stream as bs
+from qpretarget.apps.cli import main
 from qpretarget.control import CONTROLLERS
 from qpretarget.control.qp import QPController
 from qpretarget.control.solvers import installed_solvers
@@ -183,7 +183,7 @@ def test_peers_plug_into_the_report_with_ratios_to_the_baseline(monkeypatch):
 
 
 def test_missing_peers_are_noted_with_the_install_command(monkeypatch):
-    from qpretarget.peers import dex_retargeting
+    from qpretarget.apps.peers import dex_retargeting
 
     monkeypatch.setattr(dex_retargeting, "dex_retargeting_available",
                         lambda: "dex-retargeting cannot be imported (No module named 'torch')")

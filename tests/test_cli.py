@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from qpretarget.cli import main
+from qpretarget.apps.cli import main
 from qpretarget.io import KeypointSequence, write_keypoints
 from qpretarget.results import REQUIRED_KEYS
 from qpretarget.synth import sample_hpe, slow_trajectory
@@ -102,7 +103,7 @@ def test_retarget_with_the_one_euro_filter(tmp_path):
 
 
 def test_bench_options_count_before_and_after_the_subcommand(capsys):
-    from qpretarget.cli import build_parser
+    from qpretarget.apps.cli import build_parser
 
     parser = build_parser()
     before = parser.parse_args(["bench", "--quick", "--frames", "7", "stream"])
@@ -128,3 +129,173 @@ def test_one_euro_settings_need_the_one_euro_filter(tmp_path, capsys):
     assert main(["retarget", str(source), "-o", str(tmp_path / "o.npz"), "--beta", "5",
                  "--quiet"]) == 2
     assert "--filter one-euro" in capsys.readouterr().err
+
+
+# --- what a user of the command line is told ------------------------------------------------
+
+
+@pytest.fixture
+def keypoint_file(tmp_path):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=30.0)
+    return write_keypoints(tmp_path / "input.npz", KeypointSequence(hpe_t, frames))
+
+
+def _error_of(argv, capsys) -> str:
+    """Run the command, expecting a user error (exit status 2, from our checks or from
+    argparse's); return what it printed on stderr."""
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse refuses a bad value by exiting
+        code = exit_.code
+    err = capsys.readouterr().err
+    print(err)
+    assert code == 2, err
+    return err
+
+
+#: A model with neither keypoint-named sites nor a shipped map that fits it.
+NO_MAP_MODEL = """
+<mujoco>
+  <worldbody>
+    <body name="palm">
+      <joint name="j" type="hinge" range="-1 1"/>
+      <geom type="box" size="0.04 0.01 0.05"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("name", ["o.txt", "o.NPZ", "o"])
+def test_an_output_name_not_ending_in_npz_is_refused_before_the_run(name, tmp_path, capsys,
+                                                                    keypoint_file):
+    """numpy would write o.txt.npz while the command said it wrote o.txt."""
+    out = tmp_path / name
+    err = _error_of(["retarget", str(keypoint_file), "-o", str(out), "--quiet"], capsys)
+    assert "-o/--output" in err and ".npz" in err
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["input.npz"]
+
+
+def test_the_printed_output_path_is_the_file_written(tmp_path, capsys, keypoint_file):
+    out = tmp_path / "o.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet"]) == 0
+    assert f"wrote {out}\n" in capsys.readouterr().out and out.is_file()
+
+
+def test_a_missing_model_file_is_reported_missing(capsys, keypoint_file, tmp_path):
+    err = _error_of(["retarget", str(keypoint_file), "-o", str(tmp_path / "o.npz"),
+                     "--model", "/no/such/model.xml"], capsys)
+    assert "no such file" in err.lower() and "/no/such/model.xml" in err
+    assert "Unknown model" not in err and "ending in .xml" not in err
+
+
+def test_a_broken_model_file_shows_mujocos_message_on_one_line(capsys, keypoint_file,
+                                                               tmp_path):
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body></worldbody></mujoco>")
+    err = _error_of(["retarget", str(keypoint_file), "-o", str(tmp_path / "o.npz"),
+                     "--model", str(broken)], capsys)
+    assert "\\n" not in err and err.count("\n") == 1
+    assert "XML_ERROR_MISMATCHED_ELEMENT" in err and "Unknown model" not in err
+
+
+@pytest.mark.parametrize("case, flag", [
+    ("pickle without a rate", "--fps"),
+    ("npz without times or rate", "--fps"),
+    ("landmarks without a rate", "--fps"),
+    ("rate that disagrees with the file", "--fps"),
+    ("model without a map", "--keypoint-map"),
+    ("--alpha 2", "--alpha"),
+    ("--alpha 0", "--alpha"),
+    ("--filter one-euro --alpha 1", "--alpha"),
+    ("--filter one-euro --min-cutoff 0", "--min-cutoff"),
+    ("--filter one-euro --beta -1", "--beta"),
+    ("--hpe-rate -5", "--hpe-rate"),
+    ("--control-rate 0", "--control-rate"),
+    ("--fps 0", "--fps"),
+    ("--iterations 0", "--iterations"),
+    ("--controller clik-single --iterations 3", "--iterations"),
+    ("--controller clik-single --solver osqp --coupling hard", "--solver, --coupling"),
+])
+def test_errors_name_the_flag_not_the_python_argument(case, flag, tmp_path, capsys,
+                                                      keypoint_file):
+    """The command line's user is told ``--fps``, not ``read_keypoints(path, fps=...)``."""
+    import pickle
+
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=30.0)
+    source, extra = keypoint_file, []
+    if case == "pickle without a rate":
+        source = tmp_path / "frames.pkl"
+        source.write_bytes(pickle.dumps(list(frames)))
+    elif case == "npz without times or rate":
+        source = tmp_path / "bare.npz"
+        np.savez(source, keypoints=frames)
+    elif case == "landmarks without a rate":
+        source = tmp_path / "landmarks.npz"
+        np.savez(source, world_landmarks=frames)
+    elif case == "rate that disagrees with the file":
+        source = tmp_path / "rated.npz"
+        np.savez(source, keypoints=frames, fps=30.0)
+        extra = ["--fps", "25"]
+    elif case == "model without a map":
+        model = tmp_path / "finger.xml"
+        model.write_text(NO_MAP_MODEL)
+        extra = ["--model", str(model)]
+    else:
+        extra = case.split()
+    err = _error_of(["retarget", str(source), "-o", str(tmp_path / "o.npz"), "--quiet",
+                     *extra], capsys)
+    assert flag in err
+    # Python's spelling of an argument: fps=..., "alpha must", keypoint_map, read_keypoints.
+    names = r"(fps|alpha|beta|min_cutoff|hpe_rate|control_rate|iterations|solver|coupling)"
+    for python_advice in (rf"(?<!-)\b{names}=(\.\.\.|\s|$)", rf"(?<!-)\b{names} must",
+                          r"keypoint_map", r"read_keypoints", r"does not take", r"\w+_\w+="):
+        assert not re.search(python_advice, err), python_advice
+
+
+def test_results_file_is_checked_with_mujoco_alone(tmp_path, keypoint_file):
+    """A checker with numpy and MuJoCo only finds the run's limits in model_xml, bit for
+    bit, and no q outside them (a checker once counted 1,971 on a clean run)."""
+    out = tmp_path / "out.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet"]) == 0
+    model, data = _compile_like_a_checker(out, tmp_path)
+    limited = model.jnt_limited.astype(bool)
+    np.testing.assert_array_equal(model.jnt_range[limited, 0], data["lower"][limited])
+    np.testing.assert_array_equal(model.jnt_range[limited, 1], data["upper"][limited])
+    q = data["q"]
+    outside = (q < model.jnt_range[:, 0]) | (q > model.jnt_range[:, 1])
+    assert int(np.count_nonzero(outside[:, limited])) == 0
+
+
+def test_results_file_of_the_menagerie_hand_loads_outside_its_folder(menagerie_shadow_path,
+                                                                    tmp_path, keypoint_file):
+    out = tmp_path / "out.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--model",
+                 str(menagerie_shadow_path), "--quiet"]) == 0
+    model, data = _compile_like_a_checker(out, tmp_path)
+    assert model.nmesh > 0
+    np.testing.assert_array_equal(model.jnt_range[:, 0], data["lower"])
+    np.testing.assert_array_equal(model.jnt_range[:, 1], data["upper"])
+
+
+def _compile_like_a_checker(out, folder):
+    """What the results module's docstring tells a reader without qpretarget to do, run
+    in a folder with nothing else in it."""
+    import io
+    import os
+    import zipfile
+
+    import mujoco
+
+    empty = folder / "empty"
+    empty.mkdir()
+    here = os.getcwd()
+    os.chdir(empty)
+    try:
+        data = dict(np.load(out))
+        with zipfile.ZipFile(io.BytesIO(data["model_assets"].tobytes())) as archive:
+            assets = {name: archive.read(name) for name in archive.namelist()}
+        model = mujoco.MjModel.from_xml_string(str(data["model_xml"]), assets=assets)
+    finally:
+        os.chdir(here)
+    return model, data

@@ -7,18 +7,14 @@ import copy
 import mujoco
 import numpy as np
 import pytest
+from conftest import counter
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from qpretarget.control import CONTROLLERS, make_controller
 from qpretarget.control.base import Controller
-from qpretarget.control.clik import (
-    AugmentedTaskCLIK,
-    PrioritizedTaskCLIK,
-    SingleTaskCLIK,
-    hand_frame_point,
-)
+from qpretarget.control.clik import AugmentedTaskCLIK, PrioritizedTaskCLIK, SingleTaskCLIK
 from qpretarget.exceptions import InvalidParameter, UnknownController
 from qpretarget.keypoints import DIP_INDICES, FINGERS, TIP_INDICES
 from qpretarget.models import RobotModel
@@ -28,16 +24,6 @@ CLIK = ["clik-single", "clik-augmented", "clik-prioritized"]
 TIPS = [TIP_INDICES[f] for f in FINGERS]
 DIPS = [DIP_INDICES[f] for f in FINGERS]
 DT = 0.01
-
-
-@pytest.fixture(params=["shadow_hand", "menagerie"])
-def hand(request: pytest.FixtureRequest) -> RobotModel:
-    return request.getfixturevalue("load_robot")(request.param)
-
-
-@pytest.fixture(params=["shadow_hand", "shadow_ur10", "menagerie"])
-def robot(request: pytest.FixtureRequest) -> RobotModel:
-    return request.getfixturevalue("load_robot")(request.param)
 
 
 def reachable_q(robot: RobotModel, seed: int) -> np.ndarray:
@@ -114,7 +100,7 @@ def test_met_targets_give_no_motion(hand: RobotModel, name: str) -> None:
     controller = make_controller(name, hand)
     q_next = controller.step(q, Targets(hand.hand_frame_keypoints(q)), DT)
     np.testing.assert_allclose(q_next, q, atol=1e-12)
-    assert controller.stats["clamped_steps"] == 0
+    assert counter(controller, "clamped_steps") == 0
 
 
 @pytest.mark.parametrize("name", CLIK)
@@ -134,7 +120,7 @@ def test_converges_to_own_forward_kinematics(hand: RobotModel, name: str, seed: 
             break
     errors = tip_errors(hand, q, targets)
     assert errors.max() < 1e-3, f"tip errors {errors} [m], started at {start:.3f} m"
-    assert controller.stats["steps"] <= 500
+    assert counter(controller, "steps") <= 500
 
 
 @pytest.mark.parametrize("name", ["clik-augmented", "clik-prioritized"])
@@ -179,7 +165,9 @@ def test_prioritization_leaves_the_tip_velocity_of_the_single_task(
         hand.forward(data, q)
         for finger in FINGERS:
             dofs = hand.finger_dofs[finger]
-            _, jac = hand_frame_point(hand, data, TIP_INDICES[finger], dofs)
+            # The hand-frame tip Jacobian on the finger's joints: R^T J_world.
+            rotation = hand.hand_pose(data)[1]
+            jac = rotation.T @ hand.keypoint_jacobian(data, TIP_INDICES[finger])[:, dofs]
             tip_single = jac @ single.last_qdot[dofs]
             tip_prioritized = jac @ prioritized.last_qdot[dofs]
             scale = np.abs(tip_single).max() + 1e-12
@@ -276,9 +264,9 @@ def test_far_targets_stay_finite_in_limits_and_count_clamps(robot: RobotModel, n
         targets = Targets(points, palm, Rotation.random(random_state=rng).as_matrix())
         q = controller.step(q, targets, DT)
         assert_valid(robot, q)
-    assert controller.stats["steps"] == 50
-    assert controller.stats["clamped_steps"] > 0
-    assert controller.stats["clamped_joints"] >= controller.stats["clamped_steps"]
+    assert counter(controller, "steps") == 50
+    assert counter(controller, "clamped_steps") > 0
+    assert counter(controller, "clamped_joints") >= counter(controller, "clamped_steps")
 
 
 @pytest.mark.parametrize("name", CLIK)
@@ -291,15 +279,88 @@ def test_non_finite_targets_hold_and_are_counted(hand: RobotModel, name: str) ->
     np.testing.assert_array_equal(held, q)
     bad_palm = Targets(hand.hand_frame_keypoints(q), np.array([np.nan, 0.0, 0.0]), np.eye(3))
     np.testing.assert_array_equal(controller.step(q, bad_palm, DT), q)
-    assert controller.stats["skipped_steps"] == 2
+    assert counter(controller, "skipped_steps") == 2
 
 
-def test_gain_is_clipped_at_slow_rates(hand: RobotModel) -> None:
-    controller = make_controller("clik-single", hand, gain=500.0)
-    targets = Targets(hand.hand_frame_keypoints(reachable_q(hand, 0)))
-    q = controller.step(hand.initial_q(), targets, 0.01)
-    assert controller.stats["gain_clipped_steps"] == 1
-    assert_valid(hand, q)
+def finite_difference_tip_jacobian(robot: RobotModel, q: np.ndarray, finger: str,
+                                   h: float = 1e-6) -> np.ndarray:
+    """d(hand-frame tip)/d(finger joints) (3, n_f) by central differences of the FK."""
+    joints = robot.finger_qpos[finger]
+    columns = []
+    for joint in joints:
+        plus, minus = q.copy(), q.copy()
+        plus[joint] += h
+        minus[joint] -= h
+        difference = robot.hand_frame_keypoints(plus) - robot.hand_frame_keypoints(minus)
+        columns.append(difference[TIP_INDICES[finger]] / (2.0 * h))
+    return np.stack(columns, axis=1)
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.2, 1.0])
+def test_gain_is_clipped_at_slow_rates(hand: RobotModel, dt: float) -> None:
+    """At a slow rate the gain is 1/dt: one step is the Gauss-Newton step J^+ e.
+
+    With gain K the step is dt K J^* e; K dt > 1 overshoots (K dt = 4 at 20/s and 0.2 s
+    without the clip: the finger goes three times past its target). Clipped to K = 1/dt,
+    the undamped, unweighted step is q + J^+ e on each finger, whatever dt: the expected
+    value is computed here from finite-difference Jacobians of the forward kinematics.
+    """
+    params = {"gain": 20.0, "damping": 0.0, "joint_limit_weighting": False}
+    start, goal = reachable_q(hand, 5), reachable_q(hand, 6)
+    targets = Targets(hand.hand_frame_keypoints(goal))
+    controller = make_controller("clik-single", hand, **params)
+    q = controller.step(start, targets, dt)
+    assert counter(controller, "gain_clipped_steps") == (1 if 1.0 / dt < 20.0 else 0)
+    expected = start.copy()
+    for finger in FINGERS:
+        jac = finite_difference_tip_jacobian(hand, start, finger)
+        error = targets.hand_points[TIP_INDICES[finger]] - hand.hand_frame_keypoints(start)[
+            TIP_INDICES[finger]]
+        expected[hand.finger_qpos[finger]] += np.linalg.pinv(jac) @ error
+    expected = np.clip(expected, hand.lower, hand.upper)
+    # Finite differences (h = 1e-6) and the pseudo-inverse: agreement to about 1e-8 rad.
+    np.testing.assert_allclose(q, expected, atol=1e-6)
+    # The same step as a controller whose gain is 1/dt to begin with (nothing clipped).
+    unclipped = make_controller("clik-single", hand, **dict(params, gain=1.0 / dt))
+    np.testing.assert_allclose(q, unclipped.step(start, targets, dt), rtol=0, atol=1e-12)
+    assert counter(unclipped, "gain_clipped_steps") == 0
+
+
+def test_slow_rate_converges_without_overshoot(hand: RobotModel) -> None:
+    """At 5 Hz with the default gain (20/s, clipped to 5/s) the tips never get farther from
+    their targets. Unclipped (K dt = 4) every step overshoots three times the error."""
+    targets = Targets(hand.hand_frame_keypoints(reachable_q(hand, 1)))
+    controller = make_controller("clik-prioritized", hand)
+    q = reachable_q(hand, 2)
+    errors = [tip_errors(hand, q, targets).max()]
+    for _ in range(10):
+        q = controller.step(q, targets, 0.2)
+        assert_valid(hand, q)
+        errors.append(tip_errors(hand, q, targets).max())
+    assert np.all(np.diff(errors) <= 1e-9), errors
+    # Measured on both hands: 75.6 mm -> 42.1 mm (the joint-limit weighting's slow first
+    # step) -> 0.40 mm after 10 steps; a gain of 2.5/s gives 44.3 mm and 0.51 mm.
+    assert errors[1] < 0.6 * errors[0], errors
+    assert errors[-1] < 0.45e-3, errors
+    assert counter(controller, "gain_clipped_steps") == 10
+
+
+def test_palm_gain_is_clipped_at_slow_rates(shadow_ur10: RobotModel) -> None:
+    """The arm's step at 0.2 s with palm_gain 10 (clipped to 5) is that of palm_gain 5."""
+    robot = shadow_ur10
+    goal = robot.initial_q()
+    goal[robot.arm_qpos[:6]] += 0.05
+    data = mujoco.MjData(robot.model)
+    robot.forward(data, goal)
+    targets = Targets(robot.hand_frame_keypoints(robot.initial_q()), *robot.hand_pose(data))
+    clipped = make_controller("clik-single", robot, gain=5.0, palm_gain=10.0)
+    reference = make_controller("clik-single", robot, gain=5.0, palm_gain=5.0)
+    q = clipped.step(robot.initial_q(), targets, 0.2)
+    np.testing.assert_allclose(q, reference.step(robot.initial_q(), targets, 0.2),
+                               rtol=0, atol=1e-12)
+    assert np.abs(q - robot.initial_q())[robot.arm_qpos].max() > 1e-3   # the arm did move
+    assert counter(clipped, "gain_clipped_steps") == 1
+    assert counter(reference, "gain_clipped_steps") == 0
 
 
 def test_step_returns_a_new_array(hand: RobotModel) -> None:

@@ -11,8 +11,8 @@ import pytest
 from conftest import shared_dir
 
 from qpretarget import Retargeter
-from qpretarget.cli import main
-from qpretarget.evaluation import (
+from qpretarget.apps.cli import main
+from qpretarget.apps.evaluation import (
     MOVING_TIPS,
     ONE_EURO_REST_FRACTION,
     TIPS,
@@ -214,7 +214,7 @@ def test_a_slow_creep_while_still_is_not_jitter():
 
 
 def test_config_and_method_mistakes_are_refused_before_any_run(tmp_path):
-    from qpretarget.evaluation import make_retargeter
+    from qpretarget.apps.evaluation import make_retargeter
     from qpretarget.exceptions import InputFileNotFound
 
     with pytest.raises(InvalidParameter, match="seeds"):

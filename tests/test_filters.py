@@ -260,3 +260,67 @@ def test_filters_share_the_update_signature() -> None:
     for smoother in (make_filter("lowpass", alpha=0.5), make_filter("one-euro")):
         smoother.update(np.zeros(3), t=0.0)
         assert smoother.update(np.ones(3), t=0.1).shape == (3,)
+
+
+# --- kills of surviving mutants (tools/mutate.py) --------------------------------------------
+
+
+def test_pose_filter_accepts_rounding_and_rejects_a_slightly_scaled_rotation() -> None:
+    """The orthonormality tolerance is 1e-6: an SVD's rotation (1e-15 off) passes, a
+    rotation scaled by 1.0001 (|R^T R - I| = 3.5e-4) does not."""
+    rotation = _rotation(7)
+    pose_filter = PoseLowPassFilter(0.5)
+    pose_filter.update(np.zeros(3), rotation + 1e-12)
+    with pytest.raises(InvalidRotation, match="not a proper rotation"):
+        pose_filter.update(np.zeros(3), 1.0001 * rotation)
+    with pytest.raises(InvalidRotation, match=r"\(3, 3\)"):
+        pose_filter.update(np.zeros(3), np.eye(4))
+
+
+def test_pose_filter_reset_forgets_the_position_too() -> None:
+    pose_filter = PoseLowPassFilter(0.2)
+    pose_filter.update([1.0, 1.0, 1.0], _rotation(1))
+    pose_filter.reset()
+    position, rotation = pose_filter.update([0.0, 2.0, 0.0], _rotation(2))
+    np.testing.assert_array_equal(position, [0.0, 2.0, 0.0])
+    np.testing.assert_allclose(rotation, _rotation(2), atol=1e-15)
+
+
+def test_one_euro_defaults_are_one_hertz_and_no_speed_term() -> None:
+    """min_cutoff 1 Hz, beta 0, d_cutoff 1 Hz: a time-aware low-pass at 1 Hz, whatever the
+    speed (a beta would raise the cutoff on this fast step)."""
+    one_euro = OneEuroFilter()
+    assert (one_euro.min_cutoff, one_euro.beta, one_euro.d_cutoff) == (1.0, 0.0, 1.0)
+    one_euro.update([0.0], t=0.0)
+    r = 2 * np.pi * 0.1
+    first = one_euro.update([10.0], t=0.1)[0]
+    assert first == pytest.approx(10.0 * r / (r + 1), abs=1e-12)
+    second = one_euro.update([10.0], t=0.2)[0]
+    assert second == pytest.approx(first + (10.0 - first) * r / (r + 1), abs=1e-12)
+
+
+def test_one_euro_speed_term_by_the_formula() -> None:
+    """Two steps of the 1-euro filter with beta > 0 and the default d_cutoff (1 Hz), against
+    the paper's equations written out."""
+    beta, min_cutoff, period = 2.0, 0.5, 0.1
+    one_euro = OneEuroFilter(min_cutoff=min_cutoff, beta=beta)
+
+    def a(cutoff: float) -> float:
+        r = 2 * np.pi * cutoff * period
+        return r / (r + 1)
+
+    state, speed = 0.0, 0.0
+    one_euro.update([state], t=0.0)
+    for k, reading in enumerate([0.3, 0.5], start=1):
+        speed += a(1.0) * ((reading - state) / period - speed)
+        state += a(min_cutoff + beta * abs(speed)) * (reading - state)
+        assert one_euro.update([reading], t=k * period)[0] == pytest.approx(state, abs=1e-12)
+
+
+def test_one_euro_shape_change_raises_and_reset_allows_it() -> None:
+    one_euro = OneEuroFilter(beta=1.0)
+    one_euro.update(np.zeros((21, 3)), t=0.0)
+    with pytest.raises(InvalidKeypoints, match="reset"):
+        one_euro.update(np.zeros(3), t=0.1)
+    one_euro.reset()
+    np.testing.assert_array_equal(one_euro.update(np.ones(3), t=0.2), np.ones(3))

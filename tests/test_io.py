@@ -302,3 +302,43 @@ def test_writer_refuses_other_suffixes_and_missing_folders(tmp_path, frames):
         write_keypoints(tmp_path / "out.pkl", seq)
     with pytest.raises(InvalidParameter, match="does not exist"):
         write_keypoints(tmp_path / "missing" / "out.npz", seq)
+
+
+def test_writer_refuses_an_upper_case_suffix(tmp_path, frames):
+    """numpy appends .npz to any name not ending in lower-case .npz: k.NPZ would become
+    k.NPZ.npz while the writer returned k.NPZ."""
+    seq = KeypointSequence(t=np.arange(5.0), keypoints=frames)
+    with pytest.raises(InvalidParameter, match="lower case"):
+        write_keypoints(tmp_path / "k.NPZ", seq)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("case", ["pickle", "bare npz", "landmarks", "disagreeing", "bad fps",
+                                  "unknown suffix"])
+def test_rate_errors_name_the_fps_argument_so_callers_can_rename_it(tmp_path, frames, case):
+    """Each error about the frame rate says it is about ``fps`` (``error.parameter``), and
+    names it in a way a caller can replace: the command line says ``--fps``."""
+    fps = None
+    if case == "pickle":
+        path = save_pickle(tmp_path / "k.pkl", list(frames))
+    elif case == "bare npz":
+        path = tmp_path / "k.npz"
+        np.savez(path, keypoints=frames)
+    elif case == "landmarks":
+        path = tmp_path / "k.npz"
+        np.savez(path, world_landmarks=frames)
+    elif case == "disagreeing":
+        path, fps = tmp_path / "k.npz", 25.0
+        np.savez(path, keypoints=frames, fps=30.0)
+    elif case == "bad fps":
+        path, fps = save_pickle(tmp_path / "k.pkl", list(frames)), -1.0
+    else:
+        path = tmp_path / "k.csv"
+        path.write_text("")
+    with pytest.raises((InvalidParameter, InvalidInputFile)) as error:
+        read_keypoints(path, fps=fps)
+    assert error.value.parameter == "fps"
+    python, command_line = str(error.value), error.value.message_for("--fps")
+    print(f"{python}\n{command_line}")
+    assert "fps" in python and "read_keypoints(" not in python
+    assert "--fps" in command_line and "read_keypoints" not in command_line

@@ -1,164 +1,293 @@
-"""Finite-difference checks of every Jacobian the CLIK baseline uses.
+"""Finite-difference checks of every Jacobian: one harness, every task class, every model.
 
-Central differences with a step of 1e-6 [rad] perturb the configuration through
-``mujoco.mj_integratePos``; their truncation error is O(h^2) ~ 1e-12 and their rounding
-error ~ 1e-16 * |p| / h ~ 1e-10 for points within 1 m, so the tolerance is
-``atol = 1e-7`` plus ``rtol = 1e-6``.
+:func:`fd_jacobian` is the one finite-difference harness of the suite: central differences
+with a step of ``FD_STEP`` = 1e-6 along each tangent direction, the configuration moved by
+``mujoco.mj_integratePos``. Its truncation error is O(h^2) ~ 1e-12 and its rounding error
+~ 1e-16 |f| / h ~ 1e-10 for values within 1 m, so analytic Jacobians must match it to
+``FD_ATOL`` + ``FD_RTOL`` of their largest entry (bounds and measured errors below).
+
+It runs over every task class (keypoint points in the hand and world frames, fingertips,
+DIPs, the palm pose, the tendon coupling with linear, polynomial and per-pair laws, mink's
+PostureTask) on ``shadow_hand``, ``shadow_ur10`` and, when ``../shared`` is there, the
+Menagerie hand, at random in-range configurations; also over the robot's keypoint
+Jacobian and the CLIK joint-limit gradient. The rows the solvers write for a run of
+keypoint tasks (``KeypointRowWriter``) are checked against the tasks' own error and
+Jacobian weighted as mink weighs them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import mink
 import mujoco
 import numpy as np
 import pytest
+from conftest import random_q
 from scipy.spatial.transform import Rotation
 
-from qpretarget.control.clik import hand_frame_point, palm_pose_error
 from qpretarget.control.pseudo_inverse import joint_limit_criterion, joint_limit_gradient
-from qpretarget.keypoints import FINGER_CHAINS, FINGERS, NUM_KEYPOINTS
+from qpretarget.keypoints import FINGER_CHAINS, FINGERS, KEYPOINT_NAMES, NUM_KEYPOINTS
 from qpretarget.models import RobotModel
+from qpretarget.tasks import (
+    DipTask,
+    FingertipTask,
+    KeypointPositionTask,
+    LinearCouplingLaw,
+    PalmPoseTask,
+    PolynomialCouplingLaw,
+    TendonCouplingTask,
+)
+from qpretarget.tasks.keypoint_position_task import KeypointRowWriter, dofs_below
 
-STEP = 1e-6
-ATOL = 1e-7
-RTOL = 1e-6
-
-
-@pytest.fixture(params=["shadow_hand", "shadow_ur10", "menagerie"])
-def robot(request: pytest.FixtureRequest) -> RobotModel:
-    return request.getfixturevalue("load_robot")(request.param)
-
-
-def random_q(robot: RobotModel, rng: np.random.Generator) -> np.ndarray:
-    """A random configuration strictly inside the limits (unlimited joints in [-pi, pi])."""
-    lower = np.where(np.isfinite(robot.lower), robot.lower, -np.pi)
-    upper = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
-    return lower + rng.uniform(0.05, 0.95, robot.nq) * (upper - lower)
-
-
-def perturbed(robot: RobotModel, q: np.ndarray, dof: int, h: float) -> np.ndarray:
-    qpos = q.copy()
-    qvel = np.zeros(robot.model.nv)
-    qvel[dof] = 1.0
-    mujoco.mj_integratePos(robot.model, qpos, qvel, h)
-    return qpos
+FD_STEP = 1e-6
+#: The analytic Jacobian J must satisfy |J - J_fd| <= FD_ATOL + FD_RTOL max|J_fd| entry by
+#: entry. Measured over every spec and model below: at most 7.5e-10 absolute (mink's
+#: PostureTask on shadow_ur10, |J| = 1: the rounding of q ~ 3 rad over h) and 3.8e-9 of the
+#: largest entry (hand-frame points, |J| ~ 0.05 m/rad): within the bound by 8x or more.
+#: The former bounds (1e-6 of max(1, max|J|)) were about 100 times wider.
+FD_RTOL = 1e-8
+FD_ATOL = 1e-9
+SEEDS = 3
 
 
-def central_difference(robot: RobotModel, q: np.ndarray, function, dofs) -> np.ndarray:
-    """Columns (f(q + h e_i) - f(q - h e_i)) / 2h for i in dofs; f returns a vector."""
-    columns = [(function(perturbed(robot, q, i, STEP)) - function(perturbed(robot, q, i, -STEP)))
-               / (2 * STEP) for i in dofs]
-    return np.stack(columns, axis=1)
+def fd_jacobian(model: mujoco.MjModel, q: np.ndarray,
+                function: Callable[[np.ndarray], np.ndarray],
+                dofs: range | np.ndarray | None = None, step: float = FD_STEP) -> np.ndarray:
+    """Central-difference Jacobian (m, len(dofs)) of ``function(qpos)`` at ``q``.
+
+    Each column i is (f(q (+) h e_i) - f(q (+) -h e_i)) / 2h, where (+) is
+    ``mujoco.mj_integratePos`` (so ball and free joints would be moved on their manifold).
+    """
+    columns = []
+    for dof in range(model.nv) if dofs is None else dofs:
+        direction = np.zeros(model.nv)
+        direction[dof] = 1.0
+        values = []
+        for sign in (1.0, -1.0):
+            moved = np.array(q, dtype=float)
+            mujoco.mj_integratePos(model, moved, direction, sign * step)
+            values.append(np.asarray(function(moved), dtype=float).reshape(-1))
+        columns.append((values[0] - values[1]) / (2.0 * step))
+    return np.column_stack(columns)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_keypoint_jacobian_matches_finite_differences(robot: RobotModel, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    q = random_q(robot, rng)
-    data = mujoco.MjData(robot.model)
+def task_function(task: mink.Task, model: mujoco.MjModel) -> Callable[[np.ndarray],
+                                                                     np.ndarray]:
+    """q -> the task's error, on a configuration of its own."""
+    configuration = mink.Configuration(model)
+
+    def error(q: np.ndarray) -> np.ndarray:
+        configuration.update(q)
+        return task.compute_error(configuration)
+
+    return error
+
+
+def assert_matches(analytic: np.ndarray, numeric: np.ndarray, note: str = "") -> float:
+    """The harness's tolerance; returns the largest absolute difference."""
+    np.testing.assert_allclose(analytic, numeric, rtol=0.0,
+                               atol=FD_ATOL + FD_RTOL * float(np.abs(numeric).max()),
+                               err_msg=note)
+    return float(np.abs(analytic - numeric).max())
+
+
+# --- every task class ---------------------------------------------------------------------
+TASK_SPECS = (
+    [f"tip-{finger}-{frame}" for finger in FINGERS for frame in ("hand", "world")]
+    + [f"dip-{finger}-{frame}" for finger in FINGERS for frame in ("hand", "world")]
+    + ["keypoint-index_pip-hand", "keypoint-thumb_mcp-world", "keypoint-wrist-world",
+       "palm", "coupling-linear", "coupling-polynomial", "coupling-per-pair", "posture"]
+)
+
+
+def make_task(robot: RobotModel, spec: str, rng: np.random.Generator) -> mink.Task:
+    """The task named by ``spec``, with a random target."""
+    kind, *rest = spec.split("-")
+    if kind in ("tip", "dip", "keypoint"):
+        name, frame = rest
+        cls = {"tip": FingertipTask, "dip": DipTask, "keypoint": KeypointPositionTask}[kind]
+        task: mink.Task = cls(robot, name, frame=frame)
+        task.set_target(rng.normal(scale=0.05, size=3))
+        return task
+    if kind == "palm":
+        task = PalmPoseTask(robot, position_cost=1.0, orientation_cost=0.5)
+        # Keep the rotation error away from pi, where log is not differentiable.
+        task.set_target(rng.normal(scale=0.2, size=3),
+                        Rotation.from_rotvec(rng.normal(scale=0.5, size=3)).as_matrix())
+        return task
+    if kind == "posture":
+        task = mink.PostureTask(robot.model, cost=1.0)
+        task.set_target(random_q(robot, rng))
+        return task
+    law = rest[0]
+    if law == "linear":
+        return TendonCouplingTask(robot, law=LinearCouplingLaw(0.7, 0.05))
+    if law == "polynomial":
+        return TendonCouplingTask(robot, law=PolynomialCouplingLaw((0.1, 0.4, -0.3, 0.2)))
+    laws = [LinearCouplingLaw(0.7, 0.05), PolynomialCouplingLaw((0.0, 0.2, 0.6)),
+            LinearCouplingLaw(), PolynomialCouplingLaw((0.0, 0.0, 0.0, 0.4))]
+    return TendonCouplingTask(robot, law=laws)
+
+
+def test_every_task_class_is_covered() -> None:
+    kinds = {spec.split("-")[0] for spec in TASK_SPECS}
+    assert kinds == {"tip", "dip", "keypoint", "palm", "coupling", "posture"}
+
+
+@pytest.mark.parametrize("spec", TASK_SPECS)
+def test_task_jacobian_matches_finite_differences(robot: RobotModel, spec: str) -> None:
+    rng = np.random.default_rng(TASK_SPECS.index(spec))
+    task = make_task(robot, spec, rng)
+    error = task_function(task, robot.model)
+    for _ in range(SEEDS):
+        q = random_q(robot, rng)
+        jacobian = task.compute_jacobian(mink.Configuration(robot.model, q))
+        assert jacobian.shape == (task.k, robot.model.nv)
+        assert_matches(jacobian, fd_jacobian(robot.model, q, error), f"{robot.name} {spec}")
+
+
+# --- the robot's keypoints and the hand frame ------------------------------------------------
+def test_keypoint_jacobians_match_finite_differences(robot: RobotModel) -> None:
     scratch = mujoco.MjData(robot.model)
 
     def positions(qpos: np.ndarray) -> np.ndarray:
         robot.forward(scratch, qpos)
-        return robot.keypoint_positions(scratch).reshape(-1)
+        return robot.keypoint_positions(scratch)
 
-    numeric = central_difference(robot, q, positions, range(robot.model.nv))
-    robot.forward(data, q)
-    for index in range(NUM_KEYPOINTS):
-        analytic = robot.keypoint_jacobian(data, index)
-        np.testing.assert_allclose(analytic, numeric[3 * index:3 * index + 3], rtol=RTOL,
-                                   atol=ATOL, err_msg=f"keypoint {index}")
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_hand_frame_finger_jacobian_matches_finite_differences(robot: RobotModel,
-                                                               seed: int) -> None:
-    """The CLIK finger Jacobian R^T J_w[:, finger] is the derivative of R^T (p_w - o).
-
-    Also checks the decoupling CLIK relies on: no joint outside a finger's chain (arm,
-    wrist, other fingers) moves that finger's points in the hand frame.
-    """
-    rng = np.random.default_rng(seed)
-    q = random_q(robot, rng)
     data = mujoco.MjData(robot.model)
-    scratch = mujoco.MjData(robot.model)
+    rng = np.random.default_rng(0)
+    for _ in range(SEEDS):
+        q = random_q(robot, rng)
+        numeric = fd_jacobian(robot.model, q, positions)
+        robot.forward(data, q)
+        for index in range(NUM_KEYPOINTS):
+            assert_matches(robot.keypoint_jacobian(data, index),
+                           numeric[3 * index:3 * index + 3], KEYPOINT_NAMES[index])
 
-    def hand_points(qpos: np.ndarray) -> np.ndarray:
-        robot.forward(scratch, qpos)
-        position, rotation = robot.hand_pose(scratch)
-        return ((robot.keypoint_positions(scratch) - position) @ rotation).reshape(-1)
 
-    numeric = central_difference(robot, q, hand_points, range(robot.model.nv))
-    robot.forward(data, q)
+def test_only_a_fingers_own_joints_move_its_points_in_the_hand_frame(robot: RobotModel) -> None:
+    """The decoupling the CLIK baseline relies on: in the hand frame, no joint outside a
+    finger's chain (arm, wrist, other fingers) moves that finger's points; the tasks'
+    Jacobians have exactly zero columns there (``dofs_below`` masks the wrist and arm)."""
+    rng = np.random.default_rng(1)
+    q = random_q(robot, rng)
+    configuration = mink.Configuration(robot.model, q)
+    mask = dofs_below(robot.model, robot.hand_body_id)
+    np.testing.assert_array_equal(mask[robot.arm_dofs], 0.0)
+    assert mask.sum() == sum(len(dofs) for dofs in robot.finger_dofs.values())
     for finger in FINGERS:
-        dofs = robot.finger_dofs[finger]
-        others = np.setdiff1d(np.arange(robot.model.nv), dofs)
+        others = np.setdiff1d(np.arange(robot.model.nv), robot.finger_dofs[finger])
         for index in FINGER_CHAINS[finger][1:]:
-            point, analytic = hand_frame_point(robot, data, index, dofs)
-            rows = numeric[3 * index:3 * index + 3]
-            np.testing.assert_allclose(point, hand_points(q)[3 * index:3 * index + 3],
-                                       atol=1e-12)
-            np.testing.assert_allclose(analytic, rows[:, dofs], rtol=RTOL, atol=ATOL,
-                                       err_msg=f"{finger} keypoint {index}")
-            np.testing.assert_allclose(rows[:, others], 0.0, atol=ATOL,
-                                       err_msg=f"{finger} keypoint {index} moved by others")
+            task = KeypointPositionTask(robot, index)
+            task.set_target(np.zeros(3))
+            jacobian = task.compute_jacobian(configuration)
+            np.testing.assert_array_equal(jacobian[:, others], 0.0)
+            numeric = fd_jacobian(robot.model, q, task_function(task, robot.model), others)
+            np.testing.assert_allclose(numeric, 0.0, atol=FD_ATOL)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_palm_task_jacobian_matches_finite_differences(robot: RobotModel, seed: int) -> None:
-    """Position rows vs FD of the palm origin; rotation rows vs FD of log(R(q') R(q)^T)."""
-    rng = np.random.default_rng(seed)
+def test_only_the_arm_and_wrist_move_the_palm(robot: RobotModel) -> None:
+    rng = np.random.default_rng(2)
     q = random_q(robot, rng)
-    data = mujoco.MjData(robot.model)
-    scratch = mujoco.MjData(robot.model)
-    robot.forward(data, q)
-    origin, rotation = robot.hand_pose(data)
-
-    def palm(qpos: np.ndarray) -> np.ndarray:
-        robot.forward(scratch, qpos)
-        position, current = robot.hand_pose(scratch)
-        return np.concatenate([position, Rotation.from_matrix(current @ rotation.T).as_rotvec()])
-
-    dofs = robot.arm_dofs
-    numeric = central_difference(robot, q, palm, dofs)
-    error, analytic = palm_pose_error(robot, data, origin, rotation)
-    np.testing.assert_allclose(error, 0.0, atol=1e-12)
-    np.testing.assert_allclose(analytic, numeric, rtol=RTOL, atol=ATOL)
-    # Nothing but the arm (and wrist) joints moves the palm.
-    others = np.setdiff1d(np.arange(robot.model.nv), dofs)
-    np.testing.assert_allclose(central_difference(robot, q, palm, others), 0.0, atol=ATOL)
+    task = make_task(robot, "palm", rng)
+    others = np.setdiff1d(np.arange(robot.model.nv), robot.arm_dofs)
+    jacobian = task.compute_jacobian(mink.Configuration(robot.model, q))
+    np.testing.assert_array_equal(jacobian[:, others], 0.0)
+    numeric = fd_jacobian(robot.model, q, task_function(task, robot.model), others)
+    np.testing.assert_allclose(numeric, 0.0, atol=FD_ATOL)
 
 
-def test_palm_task_error_is_the_world_rotation_vector(request: pytest.FixtureRequest) -> None:
-    robot = request.getfixturevalue("load_robot")("menagerie")
-    data = mujoco.MjData(robot.model)
-    robot.forward(data, robot.initial_q())
-    origin, rotation = robot.hand_pose(data)
-    turn = Rotation.from_rotvec([0.3, -0.2, 0.5])
-    goal = turn.as_matrix() @ rotation
-    error, _ = palm_pose_error(robot, data, origin + [0.01, 0.0, -0.02], goal)
-    np.testing.assert_allclose(error[:3], [0.01, 0.0, -0.02], atol=1e-12)
-    np.testing.assert_allclose(error[3:], turn.as_rotvec(), atol=1e-12)
-    # Beyond pi the error takes the short way round.
-    long_way = Rotation.from_rotvec([0.0, 0.0, 1.9 * np.pi])
-    error, _ = palm_pose_error(robot, data, origin, long_way.as_matrix() @ rotation)
-    np.testing.assert_allclose(error[3:], [0.0, 0.0, -0.1 * np.pi], atol=1e-9)
+# --- the solvers' batched rows ----------------------------------------------------------------
+@pytest.mark.parametrize("costs", ["isotropic", "per axis"])
+@pytest.mark.parametrize("frame", ["hand", "world"])
+def test_keypoint_row_writer_is_the_tasks_weighted_as_mink_does(robot: RobotModel, frame: str,
+                                                               costs: str) -> None:
+    """The rows a solver gets for a run of tasks with their own costs, gains and dampings
+    are each task's mink residual (W J, -alpha W e, mu |alpha W e|^2, from its own
+    compute_jacobian / compute_error): per task, the same contributions to H = R^T R and
+    c = -R^T r and the same error norm (the writer may express a hand-frame task's rows in
+    world axes, which changes none of these), and the same LM term. Measured: 1e-17."""
+    rng = np.random.default_rng(3)
+    tasks = [KeypointPositionTask(robot, index, frame=frame,
+                                  cost=(rng.uniform(0.1, 2.0, 3) if costs == "per axis"
+                                        else rng.uniform(0.1, 2.0)),
+                                  gain=rng.uniform(0.1, 1.0), lm_damping=rng.uniform(0, 1))
+             for index in rng.permutation(NUM_KEYPOINTS)[:8]]
+    for task in tasks:
+        task.set_target(rng.normal(scale=0.05, size=3))
+    configuration = mink.Configuration(robot.model, random_q(robot, rng))
+    writer = KeypointRowWriter(tasks, configuration)
+    nv = robot.model.nv
+    rows, errors = np.full((writer.rows, nv), np.nan), np.full(writer.rows, np.nan)
+    lm_term = writer.write(rows, errors)
+    expected_lm = 0.0
+    for i, task in enumerate(tasks):
+        block = slice(3 * i, 3 * i + 3)
+        J = task.compute_jacobian(configuration)
+        e = task.compute_error(configuration)
+        mink_rows, mink_errors, mink_lm = mink.Task.compute_qp_residual(task, configuration)
+        np.testing.assert_allclose(mink_rows, task.cost[:, None] * J, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(mink_errors, -task.gain * task.cost * e, rtol=0,
+                                   atol=1e-15)
+        ours_rows, ours_errors = rows[block], errors[block]
+        np.testing.assert_allclose(ours_rows.T @ ours_rows, mink_rows.T @ mink_rows,
+                                   rtol=0, atol=1e-15, err_msg=task.keypoint_name)
+        np.testing.assert_allclose(ours_rows.T @ ours_errors, mink_rows.T @ mink_errors,
+                                   rtol=0, atol=1e-15, err_msg=task.keypoint_name)
+        assert np.linalg.norm(ours_errors) == pytest.approx(np.linalg.norm(mink_errors),
+                                                            rel=1e-12, abs=1e-16)
+        expected_lm += mink_lm
+    assert lm_term == pytest.approx(expected_lm, rel=1e-12)
+    # The unweighted pieces, for the CLIK baseline, are the tasks' own.
+    point_errors, jacobians, point_costs = writer.errors_and_jacobians()
+    for i, task in enumerate(tasks):
+        np.testing.assert_allclose(point_errors[i], task.compute_error(configuration),
+                                   atol=1e-15)
+        np.testing.assert_allclose(jacobians[i], task.compute_jacobian(configuration),
+                                   atol=1e-15)
+        np.testing.assert_array_equal(point_costs[i], task.cost)
+
+
+def test_keypoint_row_writer_refuses_mixed_runs(shadow_hand: RobotModel,
+                                                shadow_ur10: RobotModel) -> None:
+    from qpretarget.exceptions import InvalidParameter
+
+    configuration = mink.Configuration(shadow_hand.model)
+    with pytest.raises(InvalidParameter, match="one robot and frame"):
+        KeypointRowWriter([FingertipTask(shadow_hand, "index"),
+                           FingertipTask(shadow_hand, "thumb", frame="world")], configuration)
+    with pytest.raises(InvalidParameter, match="dofs"):
+        KeypointRowWriter([FingertipTask(shadow_ur10, "index")], configuration)
+
+
+# --- the CLIK joint-limit gradient ---------------------------------------------------------------
+def chain_model(lower: np.ndarray, upper: np.ndarray) -> mujoco.MjModel:
+    """A chain of hinges with the given ranges (infinite: unlimited)."""
+    bodies, closing = "", ""
+    for i, (low, high) in enumerate(zip(lower, upper, strict=True)):
+        limited = np.isfinite(low) and np.isfinite(high)
+        joint_range = (f'limited="true" range="{low:.17g} {high:.17g}"' if limited
+                       else 'limited="false"')
+        bodies += (f'<body name="b{i}" pos="0 0 0.1"><joint name="j{i}" axis="0 1 0" '
+                   f'{joint_range}/><geom type="sphere" size="0.01"/>')
+        closing += "</body>"
+    return mujoco.MjModel.from_xml_string(
+        f"<mujoco><compiler angle='radian'/><worldbody>{bodies}{closing}</worldbody>"
+        "</mujoco>")
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_joint_limit_gradient_matches_finite_differences_of_the_criterion(seed: int) -> None:
+    """Measured: at most 5.8e-9 relative, entry by entry (the former bound: 1e-5 relative
+    plus 1e-6 absolute); bound 1e-7 relative."""
     rng = np.random.default_rng(seed)
     lower = rng.uniform(-2.0, 0.0, 8)
     upper = lower + rng.uniform(0.1, 3.0, 8)
     q = lower + rng.uniform(0.02, 0.98, 8) * (upper - lower)
-    lower[0], upper[0], q[0] = -np.inf, np.inf, 0.3   # an unlimited joint contributes nothing
+    lower[0], upper[0], q[0] = -np.inf, np.inf, 0.3  # an unlimited joint contributes nothing
+    model = chain_model(lower, upper)
     analytic = joint_limit_gradient(q, lower, upper)
-    numeric = np.empty(8)
-    for i in range(8):
-        step = 1e-7 * np.where(np.isfinite(upper - lower), upper - lower, 1.0)[i]
-        plus, minus = q.copy(), q.copy()
-        plus[i] += step
-        minus[i] -= step
-        numeric[i] = (joint_limit_criterion(plus, lower, upper)
-                      - joint_limit_criterion(minus, lower, upper)) / (2 * step)
-    np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-6)
+    numeric = fd_jacobian(model, q, lambda x: [joint_limit_criterion(x, lower, upper)])[0]
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-7, atol=1e-12)
     assert analytic[0] == 0.0

@@ -1,4 +1,10 @@
-"""Tests of qpretarget.limits: joint position boxes and finger-to-finger collisions."""
+"""Tests of qpretarget.limits: joint position boxes and finger-to-finger collisions.
+
+The models (``robot``: built-in hand, hand-arm and the Menagerie hand; ``hand``: the two
+hands) and ``random_q`` come from ``conftest.py``. That ``qpretarget.solve_ik`` takes each
+limit as mink does is checked in ``tests/test_solve_api.py``; the controllers' ``collision``
+flag in ``tests/test_qp.py``.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 import qpsolvers
+from conftest import random_q
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,6 +29,7 @@ from qpretarget.limits import (
     joint_position_box,
 )
 from qpretarget.models import RobotModel, load_model
+from qpretarget.solvers import solve_ik
 from qpretarget.tasks import FingertipTask, PostureTask
 
 DT = 0.01
@@ -31,30 +39,24 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:The default value of raise_error"),
 ]
 
+INSTALLED = sorted(qpsolvers.available_solvers)
+
+#: Settings mink.solve_ik passes to each solver (qpsolvers' keywords), by solver: OSQP's
+#: defaults (eps 1e-3) let joints end 1e-3 rad outside the box. An installed solver without
+#: an entry fails the tests that use this table.
+SOLVER_SETTINGS: dict[str, dict] = {"daqp": {}, "quadprog": {}, "proxqp": {},
+                                    "osqp": {"eps_abs": 1e-9, "eps_rel": 0.0}}
+
 #: The collision test needs an exact active-set solve at every step. ProxQP (dense)
 #: reports some of these ill-conditioned steps as primal infeasible although DAQP solves
 #: them with zero residual, and OSQP's tolerance lets pairs creep by its eps.
-COLLISION_SOLVERS = [pytest.param(name, marks=pytest.mark.skipif(
-    name not in qpsolvers.available_solvers,
-    reason=f"{name} is not installed: pip install qpsolvers[{name}]"))
-    for name in ("daqp", "quadprog")]
+COLLISION_SOLVERS = ("daqp", "quadprog")
 
 
-@pytest.fixture(params=("shadow_hand", "shadow_ur10", "menagerie"))
-def robot(request: pytest.FixtureRequest) -> RobotModel:
-    """Each model: the built-in hand, the built-in hand-arm, the Menagerie hand."""
-    return request.getfixturevalue("load_robot")(request.param)
-
-
-@pytest.fixture(params=("shadow_hand", "menagerie"))
-def hand(request: pytest.FixtureRequest) -> RobotModel:
-    """The two hand-only models."""
-    return request.getfixturevalue("load_robot")(request.param)
-
-
-def random_q(robot: RobotModel, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
-    lower, upper = robot.lower, robot.upper
-    return lower + (upper - lower) * rng.uniform(margin, 1.0 - margin, robot.nq)
+def settings_for(solver: str) -> dict:
+    if solver not in SOLVER_SETTINGS:
+        pytest.fail(f"{solver} is installed but has no SOLVER_SETTINGS entry: add one")
+    return SOLVER_SETTINGS[solver]
 
 
 # --- joint position box -------------------------------------------------------------
@@ -65,7 +67,7 @@ def test_box_limit_matches_mink_configuration_limit(robot: RobotModel) -> None:
     theirs = mink.ConfigurationLimit(robot.model, gain=1.0)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        configuration = mink.Configuration(robot.model, random_q(robot, rng))
+        configuration = mink.Configuration(robot.model, random_q(robot, rng, margin=0.0))
         a = ours.compute_qp_inequalities(configuration, DT)
         b = theirs.compute_qp_inequalities(configuration, DT)
         np.testing.assert_array_equal(a.G, b.G)
@@ -83,7 +85,8 @@ def test_box_limit_with_velocities_is_the_intersection(robot: RobotModel) -> Non
     ours = JointPositionBoxLimit(robot, velocities=velocities)
     position = mink.ConfigurationLimit(robot.model, gain=1.0)
     velocity = mink.VelocityLimit(robot.model, velocities)
-    configuration = mink.Configuration(robot.model, random_q(robot, np.random.default_rng(1)))
+    configuration = mink.Configuration(robot.model,
+                                       random_q(robot, np.random.default_rng(1), margin=0.0))
     lb, ub = ours.bounds(configuration, DT)
     # Intersect mink's two limits by hand, per dof.
     expected_lb = np.full(robot.model.nv, -np.inf)
@@ -113,20 +116,28 @@ def test_box_bounds_never_cross(q: float, v_max: float, gain: float) -> None:
         assert q + ub[0] <= 1.0 + 1e-12 and q + lb[0] >= -1.0 - 1e-12
 
 
-@pytest.mark.parametrize("solver", sorted(set(qpsolvers.available_solvers)
-                                          & {"daqp", "osqp", "proxqp", "quadprog"}))
-def test_box_limit_keeps_solve_ik_within_limits(hand: RobotModel, solver: str) -> None:
+@pytest.mark.parametrize("api", ["mink.solve_ik", "qpretarget.solve_ik"])
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_box_limit_keeps_solve_ik_within_limits(hand: RobotModel, solver: str,
+                                                api: str) -> None:
+    """Far out of reach, the joints run to their limits and stay there: within 1e-6 (the
+    approximate solvers' tolerance), with some joint of the finger on a limit to 1e-6, so
+    that the limit is what stopped it."""
     configuration = mink.Configuration(hand.model, hand.initial_q())
     task = FingertipTask(hand, "index", frame="hand")
-    task.set_target([0.0, -0.3, 0.3])  # Far out of reach: the joints run to their limits.
+    task.set_target([0.0, -0.3, 0.3])
     limit = JointPositionBoxLimit(hand)
     for _ in range(30):
-        velocity = mink.solve_ik(configuration, [task], DT, solver, limits=[limit],
-                                 **({"eps_abs": 1e-9, "eps_rel": 0.0}
-                                    if solver == "osqp" else {}))
+        if api == "mink.solve_ik":
+            velocity = mink.solve_ik(configuration, [task], DT, solver, limits=[limit],
+                                     **settings_for(solver))
+        else:
+            velocity = solve_ik(configuration, [task], DT, solver, limits=[limit])
         configuration.integrate_inplace(velocity, DT)
         q = configuration.q
         assert np.all(q >= hand.lower - 1e-6) and np.all(q <= hand.upper + 1e-6)
+    on_a_limit = np.minimum(q - hand.lower, hand.upper - q) <= 1e-6
+    assert on_a_limit[hand.finger_qpos["index"]].any()
 
 
 def test_reexports_are_minks() -> None:
@@ -180,7 +191,7 @@ def test_collision_limit_without_collidable_geoms_raises() -> None:
 
 def test_step_bound_is_minks_bound_times_dt(hand: RobotModel) -> None:
     rng = np.random.default_rng(4)
-    configuration = mink.Configuration(hand.model, random_q(hand, rng, 0.1))
+    configuration = mink.Configuration(hand.model, random_q(hand, rng, margin=0.1))
     ours = FingerCollisionLimit(hand, collision_detection_distance=0.02)
     theirs = FingerCollisionLimit(hand, collision_detection_distance=0.02, step_bound=False)
     reference = mink.CollisionAvoidanceLimit(
@@ -228,6 +239,8 @@ def _drive_index_to_middle(robot: RobotModel, solver: str,
 
 @pytest.mark.parametrize("solver", COLLISION_SOLVERS)
 def test_fingertips_driven_together_keep_the_margin(hand: RobotModel, solver: str) -> None:
+    if solver not in INSTALLED:
+        pytest.skip(f"QP solver {solver} is not installed: pip install qpsolvers[{solver}]")
     margin = 0.002
     collision = FingerCollisionLimit(hand, minimum_distance_from_collisions=margin,
                                      collision_detection_distance=0.01)

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from qpretarget.exceptions import InvalidKeypointMap, ModelNotFound
+from qpretarget.exceptions import InvalidKeypointMap, ModelFileNotFound, ModelNotFound
 from qpretarget.keypoints import FINGER_CHAINS, KEYPOINT_NAMES
 from qpretarget.models import KeypointMap, load_model
 
@@ -156,3 +156,87 @@ def test_to_xml_survives_another_model_loaded_since():
     hand_xml, arm_xml = hand.to_xml(), arm.to_xml()
     assert mujoco.MjModel.from_xml_string(hand_xml).nq == hand.nq
     assert mujoco.MjModel.from_xml_string(arm_xml).nq == arm.nq
+
+
+# --- the MJCF written into results files (model_xml) ---------------------------------------
+
+#: A finger whose ranges are in degrees (none of them a six-digit number of radians) and
+#: whose palm is a mesh in a subfolder, as the Menagerie hand's are.
+MESH_FINGER = TWO_LINK_FINGER.replace(
+    "<mujoco>", '<mujoco>\n  <compiler angle="degree" meshdir="meshes"/>\n'
+    '  <asset><mesh name="palm_mesh" file="palm.obj" scale="0.01 0.01 0.01"/></asset>'
+).replace('range="-1 1"', 'range="-33.3 47.7"').replace(
+    'range="0 1.5"', 'range="0.1 86.3"').replace(
+    '<geom type="box" size="0.04 0.01 0.05"/>',
+    '<geom type="box" size="0.04 0.01 0.05"/><geom type="mesh" mesh="palm_mesh" mass="0.01"/>')
+TETRAHEDRON_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+
+def _compile_as_a_checker_does(xml: str, assets: dict[str, bytes] | None = None):
+    """What someone without this library does with a results file's MJCF."""
+    return mujoco.MjModel.from_xml_string(xml, assets=assets or {})
+
+
+@pytest.mark.parametrize("name", ["shadow_hand", "shadow_ur10"])
+def test_model_xml_compiles_to_the_exact_joint_ranges(name):
+    """The saved MJCF must give the very limits the run used, not six-digit roundings
+    (up to 4.7e-6 rad off, which made a checker count steps at a limit as violations)."""
+    robot = load_model(name)
+    compiled = _compile_as_a_checker_does(robot.to_xml(), robot.xml_assets())
+    worst = float(np.abs(compiled.jnt_range - robot.model.jnt_range).max())
+    print(f"{name}: largest |jnt_range(model_xml) - jnt_range| = {worst:.3g}")
+    np.testing.assert_array_equal(compiled.jnt_range, robot.model.jnt_range)
+    np.testing.assert_array_equal(compiled.jnt_limited, robot.model.jnt_limited)
+    assert robot.xml_assets() == {}, "the built-in models use no files"
+
+
+def test_model_xml_of_a_mesh_model_loads_anywhere_with_its_assets(tmp_path, monkeypatch):
+    """A mesh model's MJCF compiles away from its folder with the asset files stored
+    beside it, keeps the exact ranges, and names no path of this machine."""
+    folder = tmp_path / "robot"
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "palm.obj").write_text(TETRAHEDRON_OBJ)
+    (folder / "finger.xml").write_text(MESH_FINGER)
+    robot = load_model(folder / "finger.xml", keypoint_map=_finger_map())
+    xml, assets = robot.to_xml(), robot.xml_assets()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    compiled = _compile_as_a_checker_does(xml, assets)
+    np.testing.assert_array_equal(compiled.jnt_range, robot.model.jnt_range)
+    assert compiled.nmesh == 1
+    np.testing.assert_array_equal(compiled.mesh_vert, robot.model.mesh_vert)
+    assert assets == {"palm.obj": TETRAHEDRON_OBJ.encode()}
+    assert str(tmp_path) not in xml and "meshdir" not in xml
+
+
+def test_model_xml_of_the_menagerie_hand_loads_anywhere(menagerie_shadow_path, tmp_path,
+                                                        monkeypatch):
+    robot = load_model(menagerie_shadow_path)
+    xml, assets = robot.to_xml(), robot.xml_assets()
+    monkeypatch.chdir(tmp_path)
+    compiled = _compile_as_a_checker_does(xml, assets)
+    np.testing.assert_array_equal(compiled.jnt_range, robot.model.jnt_range)
+    assert compiled.nmesh == robot.model.nmesh > 0
+    assert str(menagerie_shadow_path.resolve().parent) not in xml
+
+
+def test_a_missing_model_file_is_called_missing():
+    with pytest.raises(ModelFileNotFound) as error:
+        load_model("/no/such/model.xml")
+    message = str(error.value)
+    print(message)
+    assert "/no/such/model.xml" in message and "no such file" in message.lower()
+    assert "Unknown model" not in message
+    assert isinstance(error.value, FileNotFoundError) and isinstance(error.value, ModelNotFound)
+
+
+def test_a_broken_model_file_shows_mujocos_message_as_text(tmp_path):
+    path = tmp_path / "broken.xml"
+    path.write_text("<mujoco><worldbody><body></worldbody></mujoco>")
+    with pytest.raises(ModelNotFound) as error:
+        load_model(path)
+    message = str(error.value)
+    print(message)
+    assert "\\n" not in message and "XML_ERROR_MISMATCHED_ELEMENT" in message
+    assert "Unknown model" not in message and str(path) in message

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from conftest import shared_file
 
-from qpretarget.exceptions import InvalidParameter, PeerNotInstalled
-from qpretarget.peers import (
+from qpretarget.apps.peers import (
     DEX_RETARGETING_METHODS,
     dex_retargeting_available,
     joint_smoothness,
     run_dex_retargeting,
 )
-from qpretarget.peers import dex_retargeting as dex
+from qpretarget.apps.peers import dex_retargeting as dex
+from qpretarget.exceptions import InvalidParameter, PeerNotInstalled
 
 DEX_MISSING = dex_retargeting_available()
 needs_dex = pytest.mark.skipif(
@@ -175,7 +175,7 @@ def test_main_prints_a_table(stream, menagerie_shadow_path, landmarks_path, caps
 @needs_dex
 def test_the_stream_benchmark_runs_the_peers_beside_our_controllers(menagerie_shadow_path,
                                                                    landmarks_path, dex_urdf):
-    from qpretarget import bench_stream as bs
+    from qpretarget.apps import bench_stream as bs
 
     stream = bs.record_stream(str(menagerie_shadow_path), frames=40,
                               shared=landmarks_path.parents[1])

@@ -244,3 +244,95 @@ def test_register_hand_uses_the_palm_points_only() -> None:
     np.testing.assert_allclose(sim.translation, -0.1 * np.ones(3), atol=1e-12)
     with pytest.raises(InvalidKeypoints, match="21, 3"):
         register_hand(human[:20], robot)
+
+
+# --- kills of surviving mutants (tools/mutate.py) --------------------------------------------
+
+
+def test_similarity_rejects_a_slightly_scaled_rotation_and_bad_shapes() -> None:
+    rotation = Rotation.random(random_state=3).as_matrix()
+    Similarity(1.0, rotation + 1e-12, np.zeros(3))     # rounding passes (tolerance 1e-6)
+    with pytest.raises(InvalidRotation, match="orthogonal"):
+        Similarity(1.0, 1.0001 * rotation, np.zeros(3))   # |R^T R - I| = 3.5e-4
+    with pytest.raises(InvalidRotation, match=r"\(3, 3\) rotation and a \(3,\)"):
+        Similarity(1.0, np.eye(3), np.zeros(4))
+    with pytest.raises(InvalidRotation, match=r"\(3, 3\) rotation"):
+        Similarity(1.0, np.eye(4), np.zeros(3))
+    with pytest.raises(NonFiniteInput):
+        Similarity(1.0, np.eye(3), [0.0, np.nan, 0.0])
+    with pytest.raises(NonFiniteInput):
+        Similarity(1.0, np.where(np.eye(3) > 0, np.inf, 0.0), np.zeros(3))
+    with pytest.raises(InvalidRotation, match="scale"):
+        Similarity(np.inf, np.eye(3), np.zeros(3))
+
+
+def test_similarity_is_frozen_holds_copies_and_compares_by_identity() -> None:
+    import dataclasses
+
+    rotation, translation = np.eye(3), np.array([1.0, 2.0, 3.0])
+    sim = Similarity(2, rotation, translation)
+    assert isinstance(sim.scale, float) and sim.scale == 2.0
+    rotation[0, 0] = 5.0       # the caller's arrays are not the transform's
+    translation[0] = 9.0
+    np.testing.assert_array_equal(sim.apply(np.zeros(3)), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(sim.rotation, np.eye(3))
+    with pytest.raises(ValueError):
+        sim.translation[1] = 0.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sim.scale = 3.0  # type: ignore[misc]
+    # Arrays make a field-wise == ambiguous: equality is identity.
+    assert sim == sim and not (sim == Similarity(2.0, np.eye(3), [1.0, 2.0, 3.0]))
+
+
+def test_identity_leaves_points_alone() -> None:
+    points = np.random.default_rng(0).normal(size=(4, 3))
+    identity = Similarity.identity()
+    assert identity.scale == 1.0 and identity.is_proper
+    np.testing.assert_array_equal(identity.apply(points), points)
+    np.testing.assert_array_equal(identity.matrix, np.eye(4))
+
+
+def test_rms_error_of_a_known_residual() -> None:
+    source = np.zeros((4, 3))
+    target = np.array([[3.0, 0, 0], [0, 4.0, 0], [0, 0, 0], [-3.0, 0, 4.0]])
+    # squared residuals 9, 16, 0, 25: mean 12.5
+    assert Similarity.identity().rms_error(source, target) == pytest.approx(np.sqrt(12.5),
+                                                                            abs=1e-15)
+    with pytest.raises(InvalidKeypoints, match="correspond"):
+        Similarity.identity().rms_error(source, target[:3])
+
+
+def test_register_hand_fits_the_scale_unless_told_not_to() -> None:
+    rng = np.random.default_rng(6)
+    robot = rng.normal(scale=0.05, size=(21, 3))
+    human = 0.8 * robot + 0.2
+    assert register_hand(human, robot).scale == pytest.approx(1.25, abs=1e-12)
+    assert register_hand(human, robot, with_scale=False).scale == 1.0
+    with pytest.raises(InvalidKeypoints, match="robot points"):
+        register_hand(human, robot[:, :2])
+
+
+def test_rounding_level_spread_is_coincidence_and_small_spread_is_not() -> None:
+    """The spread threshold scales with the coordinates: points 1 km from the origin that
+    differ by a few ulps coincide; points spread by 1e-9 of their distance do not."""
+    rng = np.random.default_rng(8)
+    base = np.array([1000.0, -2000.0, 500.0])
+    same = base + rng.integers(-2, 3, size=(5, 3)) * np.spacing(base)
+    with pytest.raises(DegeneratePointSet, match="coincide"):
+        umeyama(same, same)
+    small = base + 2e-6 * rng.normal(size=(5, 3))
+    fit = umeyama(small, small)
+    assert fit.scale == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(fit.apply(small), small, atol=1e-9)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
+def test_collinearity_is_judged_relative_to_the_spread(scale: float) -> None:
+    """A line bent by 1e-9 of its length is collinear at any size; bent by 1e-3 it is not."""
+    line = np.outer(np.linspace(0.0, 0.1, 5), [1.0, 0.0, 0.0]) * scale
+    line[2, 1] = 1e-10 * scale
+    with pytest.raises(DegeneratePointSet, match="collinear"):
+        umeyama(line, line)
+    line[2, 1] = 1e-4 * scale
+    fit = umeyama(line, line)
+    np.testing.assert_allclose(fit.apply(line), line, atol=1e-9 * scale)

@@ -185,3 +185,62 @@ def test_property_random_hands(human: np.ndarray) -> None:
         np.testing.assert_allclose(
             ours[usable] / np.linalg.norm(ours[usable], axis=-1, keepdims=True),
             theirs[usable] / norms[usable, None], rtol=0, atol=1e-9)
+
+
+# --- kills of surviving mutants (tools/mutate.py) --------------------------------------------
+
+
+def test_more_invalid_configurations_raise() -> None:
+    robot = robot_hand()
+    good = (0.045, 0.025, 0.026)
+    with pytest.raises(InvalidParameter, match="pinky"):     # one unknown among known ones
+        FingerScaler(robot, {"index": good, "pinky": good})
+    with pytest.raises(InvalidParameter, match="thumb, index"):
+        FingerScaler(robot, {})
+    for bad in (0.0, -1e-9, float("nan"), float("inf")):
+        with pytest.raises(InvalidParameter, match="min_segment_length"):
+            FingerScaler(robot, {"index": good}, min_segment_length=bad)
+    with pytest.raises(InvalidParameter, match="anchor must be 3 finite"):
+        FingerScaler({"index": [0.0, 0.1]}, {"index": good})
+    with pytest.raises(InvalidParameter, match="anchor must be 3 finite"):
+        FingerScaler({"index": [0.0, np.nan, 0.1]}, {"index": good})
+    with pytest.raises(InvalidParameter, match="finite link lengths"):
+        FingerScaler(robot, {"index": (0.1, np.inf, 0.1)})
+    with pytest.raises(InvalidParameter, match="reference directions are zero"):
+        FingerScaler(robot, {"index": good}, {"index": [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0],
+                                                        [0.0, 0.0, 1.0]]})
+    with pytest.raises(InvalidParameter, match="Unknown finger 'pinky'"):
+        FingerScaler.from_robot_points(robot, fingers=("index", "pinky"))
+
+
+def test_properties_report_the_robot_hand(scaler: FingerScaler) -> None:
+    robot = robot_hand()
+    assert scaler.fingers == FINGERS
+    for finger, chain in FINGER_CHAINS.items():
+        np.testing.assert_array_equal(scaler.anchors[finger], robot[chain[0]])
+        segments = _segments(robot, chain)
+        np.testing.assert_allclose(scaler.link_lengths[finger],
+                                   np.linalg.norm(segments, axis=-1), rtol=1e-15)
+        np.testing.assert_allclose(scaler.reference_directions[finger],
+                                   segments / np.linalg.norm(segments, axis=-1, keepdims=True),
+                                   atol=1e-15)
+    scaler.anchors["index"][0] = 5.0      # copies: the scaler is not changed
+    np.testing.assert_array_equal(scaler.anchors["index"], robot[FINGER_CHAINS["index"][0]])
+
+
+def test_given_reference_directions_are_normalised_and_used() -> None:
+    # One direction for all segments (broadcast), or one per segment, each of its own length.
+    shared = FingerScaler({"index": [0.0, 0.0, 0.1]}, {"index": (0.04, 0.03, 0.02)},
+                          {"index": [3.0, 0.0, 4.0]})
+    np.testing.assert_allclose(shared.reference_directions["index"],
+                               np.tile([0.6, 0.0, 0.8], (3, 1)), atol=1e-15)
+    scaled = shared.scale(np.zeros((21, 3)))                  # no usable human direction
+    np.testing.assert_allclose(scaled[8], [0.0, 0.0, 0.1] + 0.09 * np.array([0.6, 0.0, 0.8]),
+                               atol=1e-15)
+    each = FingerScaler({"index": [0.0, 0.0, 0.1]}, {"index": (0.04, 0.03, 0.02)},
+                        {"index": [[3.0, 0.0, 4.0], [0.0, 0.0, 2.0], [0.5, 0.0, 0.0]]})
+    np.testing.assert_allclose(each.reference_directions["index"],
+                               [[0.6, 0.0, 0.8], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]], atol=1e-15)
+    scaled = each.scale(np.zeros((21, 3)))
+    np.testing.assert_allclose(scaled[[6, 7, 8]], [[0.024, 0.0, 0.132], [0.024, 0.0, 0.162],
+                                                   [0.044, 0.0, 0.162]], atol=1e-15)

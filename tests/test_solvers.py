@@ -1,220 +1,364 @@
-"""The QP back-ends: known small QPs, failures without exceptions, persistent workspaces."""
+"""The QP back-ends of ``qpretarget.solvers``: known small QPs, the primal residual,
+failures without exceptions, persistent workspaces and warm starts, the registry.
+
+Every test runs over every solver qpsolvers finds (``sorted(qpsolvers.available_solvers)``)
+and reads what that solver achieves from :data:`BEHAVIOUR`. An installed solver without an
+entry there fails (:func:`behaviour`): its accuracy has to be measured and written down
+before the suite passes, rather than being skipped.
+"""
 
 from __future__ import annotations
 
+import math
+import time
 import types
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import qpsolvers
 
-from qpretarget.control.solvers import (
-    PERSISTENT_BACKENDS,
-    DaqpBackend,
-    OsqpBackend,
-    ProxqpBackend,
+from qpretarget.exceptions import InvalidParameter, SolverNotInstalled
+from qpretarget.solvers import (
+    BACKENDS,
     QPBackend,
-    QpsolversBackend,
+    QPResult,
     installed_solvers,
     make_backend,
+    register_backend,
 )
-from qpretarget.exceptions import SolverNotInstalled
+from qpretarget.solvers.backend import objective_scale, primal_residual
+from qpretarget.solvers.daqp_backend import DaqpBackend
+from qpretarget.solvers.osqp_backend import OsqpBackend
+from qpretarget.solvers.proxqp_backend import ProxqpBackend
+from qpretarget.solvers.qpsolvers_backend import QpsolversBackend
+from qpretarget.solvers.quadprog_backend import QuadprogBackend
 
-#: Solvers these tests know; the ones qpsolvers does not find are skipped with a reason.
-ALL_KNOWN = ("clarabel", "daqp", "osqp", "piqp", "proxqp", "quadprog")
-INSTALLED = sorted(set(qpsolvers.available_solvers) & set(ALL_KNOWN))
-PERSISTENT = sorted(set(PERSISTENT_BACKENDS) & set(INSTALLED))
+pytestmark = [
+    pytest.mark.filterwarnings("ignore::qpsolvers.warnings.SparseConversionWarning"),
+    pytest.mark.filterwarnings("ignore:The default value of raise_error"),
+    # qpsolvers' OSQP call warns on the infeasible problems, which are the point there.
+    pytest.mark.filterwarnings("ignore:OSQP exited with status"),
+]
 
-#: Accuracy asserted on the small QPs below, by solver and route (our persistent adapter
-#: or plain qpsolvers): active-set solvers are exact to rounding; the others stop at their
-#: tolerances, ours (OSQP 1e-10 and polishing, ProxQP 1e-9) or qpsolvers' defaults
-#: (measured: OSQP 4e-4, ProxQP 6e-6 away on these problems).
-ACCURACY = {
-    True: {"daqp": 1e-9, "quadprog": 1e-9, "osqp": 1e-6, "proxqp": 1e-6,
-           "clarabel": 1e-6, "piqp": 1e-6},
-    False: {"daqp": 1e-9, "quadprog": 1e-9, "osqp": 1e-3, "proxqp": 1e-4,
-            "clarabel": 1e-6, "piqp": 1e-6},
+INSTALLED = sorted(qpsolvers.available_solvers)
+
+
+@dataclass(frozen=True)
+class Behaviour:
+    """What one solver achieves on the small QPs of this file, per route.
+
+    Attributes:
+        adapter: Our back-end class for it (the ``persistent=True`` route), or None when
+            it only runs through qpsolvers.
+        adapter_atol: Bound on max|x - x*| through the adapter.
+        qpsolvers_atol: The same through ``qpsolvers.solve_problem`` (the solver's own
+            default tolerances).
+        workspace: The adapter's attribute holding a solver workspace kept between solves
+            (set up once per problem shape), or None.
+    """
+
+    adapter: type[QPBackend] | None
+    adapter_atol: float
+    qpsolvers_atol: float
+    workspace: str | None = None
+
+
+#: Measured (max |x - x*| over the four known QPs at three objective scales, and over the
+#: warm-start sequence) with numpy 2.4, daqp 0.11, osqp 1.1.3, proxsuite 0.8, quadprog
+#: 0.1.14, qpsolvers 4.13:
+BEHAVIOUR: dict[str, Behaviour] = {
+    # Active-set, exact: measured 1.4e-16 (both routes); bound 1e-12.
+    "daqp": Behaviour(DaqpBackend, 1e-12, 1e-12),
+    "quadprog": Behaviour(QuadprogBackend, 1e-12, 1e-12),
+    # Ours (eps 1e-10, polishing with 50 refinement steps): measured 0 on the known QPs,
+    # 1.1e-16 on the warm-start sequence; bound 1e-12. qpsolvers' defaults (eps 1e-3):
+    # measured 3.9e-4 (the box QP); bound 1e-3.
+    "osqp": Behaviour(OsqpBackend, 1e-12, 1e-3, workspace="_solver"),
+    # Ours (eps_abs 1e-9): measured 9.6e-7 (the QP with an equality and an inequality,
+    # whose residual is 3.5e-10: ProxQP stops on its dual tolerance); bound 1e-6.
+    # qpsolvers' defaults: measured 3.0e-5; bound 1e-4.
+    "proxqp": Behaviour(ProxqpBackend, 1e-6, 1e-4, workspace="_qp"),
 }
 
 
-def need(solver: str) -> None:
+def behaviour(solver: str) -> Behaviour:
+    """The solver's entry of :data:`BEHAVIOUR`; a failure (not a skip) when it has none."""
+    if solver not in BEHAVIOUR:
+        pytest.fail(f"{solver} is installed but has no entry in BEHAVIOUR: measure its "
+                    "accuracy on these QPs and add it")
+    return BEHAVIOUR[solver]
+
+
+def installed(solver: str) -> Behaviour:
+    """The entry of a solver a test is specifically about; skips when it is not installed."""
     if solver not in INSTALLED:
-        pytest.skip(f"QP solver {solver} is not installed (qpsolvers finds: "
-                    f"{', '.join(qpsolvers.available_solvers) or 'none'})")
+        pytest.skip(f"QP solver {solver} is not installed: pip install qpsolvers[{solver}]")
+    return behaviour(solver)
 
 
-@pytest.fixture(params=[True, False], ids=["persistent", "qpsolvers"])
-def persistent(request: pytest.FixtureRequest) -> bool:
-    return request.param
+def test_every_installed_solver_has_a_behaviour_entry() -> None:
+    missing = sorted(set(INSTALLED) - set(BEHAVIOUR))
+    assert not missing, f"installed solvers without a BEHAVIOUR entry: {missing}"
+    for solver in INSTALLED:
+        assert behaviour(solver).adapter is BACKENDS.get(solver), solver
 
 
-def backend_for(solver: str, persistent: bool) -> QPBackend:
-    need(solver)
-    return make_backend(solver, persistent=persistent)
+ROUTES = ["adapter", "qpsolvers"]
+
+
+def backend_for(solver: str, route: str) -> QPBackend:
+    known = behaviour(solver)
+    if route == "adapter" and known.adapter is None:
+        pytest.skip(f"{solver} has no adapter of ours: it runs through qpsolvers only")
+    return make_backend(solver, persistent=route == "adapter")
+
+
+def atol(solver: str, route: str) -> float:
+    known = behaviour(solver)
+    return known.adapter_atol if route == "adapter" else known.qpsolvers_atol
+
+
+def residual_by_hand(x: np.ndarray, lower, upper, A=None, b=None, G=None, h=None) -> float:
+    """max(0, x - u, l - x, |A x - b|, G x - h), written out entry by entry."""
+    worst = 0.0
+    for i, value in enumerate(x):
+        worst = max(worst, value - upper[i], lower[i] - value)
+    for rows, values, absolute in ((A, b, True), (G, h, False)):
+        if rows is None:
+            continue
+        for row, value in zip(rows, values, strict=True):
+            gap = sum(r * xi for r, xi in zip(row, x, strict=True)) - value
+            worst = max(worst, abs(gap) if absolute else gap)
+    return worst
 
 
 # --- known small QPs ---------------------------------------------------------------------
 H3 = np.diag([1.0, 2.0, 4.0])
 BOX = (np.full(3, -1.0), np.full(3, 1.0))
 
+#: name -> (H, c, constraints, solution), each solution worked out by hand.
+KNOWN = {
+    # Separable: the unconstrained minimiser (3, -0.5, 2), clipped into the box.
+    "box only": (H3, np.array([-3.0, 1.0, -8.0]), {}, np.array([1.0, -0.5, 1.0])),
+    # min |x|^2 / 2 with x0 + x1 + x2 = 1: the point of the plane nearest the origin.
+    "equality": (np.eye(3), np.zeros(3), {"A": np.ones((1, 3)), "b": np.array([1.0])},
+                 np.full(3, 1.0 / 3.0)),
+    # min |x|^2 / 2 - 3 x0 with x0 + x1 <= 0.5: x0 on its bound 1, x1 = -0.5 (KKT:
+    # multiplier 0.5 on the row, 1.5 on x0's bound).
+    "inequality": (np.eye(3), np.array([-3.0, 0.0, 0.0]),
+                   {"G": np.array([[1.0, 1.0, 0.0]]), "h": np.array([0.5])},
+                   np.array([1.0, -0.5, 0.0])),
+    # min |x|^2 / 2 - (2, 0, 1) x with x0 = x1 and x0 + x1 + x2 <= 0.5. With the row
+    # active, x = (s, s, 0.5 - 2 s) and the objective 3 s^2 - s + const gives s = 1/6.
+    "equality and inequality": (np.eye(3), -np.array([2.0, 0.0, 1.0]),
+                                {"A": np.array([[1.0, -1.0, 0.0]]), "b": np.array([0.0]),
+                                 "G": np.ones((1, 3)), "h": np.array([0.5])},
+                                np.full(3, 1.0 / 6.0)),
+}
 
-def check(result, expected: np.ndarray, backend: QPBackend) -> None:
+
+def check(result: QPResult, expected: np.ndarray, tolerance: float) -> None:
+    assert isinstance(result, QPResult)
     assert result.found, result.status
     assert result.x is not None and np.all(np.isfinite(result.x))
-    np.testing.assert_allclose(result.x, expected, atol=tolerance(backend))
+    np.testing.assert_allclose(result.x, expected, rtol=0.0, atol=tolerance)
 
 
-def tolerance(backend: QPBackend) -> float:
-    return ACCURACY[not isinstance(backend, QpsolversBackend)][backend.name]
+@pytest.mark.parametrize("scale", [1e-8, 1.0, 1e6])
+@pytest.mark.parametrize("problem", sorted(KNOWN))
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_known_qp(solver: str, route: str, problem: str, scale: float) -> None:
+    """The hand-worked solution, at objective scales from a hand's (1e-8) to 1e6: the
+    back-ends rescale H and c, so their tolerances bite the same at every scale."""
+    backend = backend_for(solver, route)
+    H, c, constraints, expected = KNOWN[problem]
+    result = backend.solve(scale * H, scale * c, *BOX, **constraints)
+    check(result, expected, atol(solver, route))
+    assert result.solve_time > 0.0 and result.status
+    # The reported residual is the constraint violation of x, by hand, and that is small.
+    assert result.primal_residual == pytest.approx(
+        residual_by_hand(result.x, *BOX, **constraints), rel=1e-12, abs=1e-15)
+    assert 0.0 <= result.primal_residual <= atol(solver, route)
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_box_only(solver: str, persistent: bool) -> None:
-    # Separable: the solution is the unconstrained one, (3, -0.5, 2), clipped into the box.
-    backend = backend_for(solver, persistent)
-    result = backend.solve(H3, np.array([-3.0, 1.0, -8.0]), *BOX)
-    check(result, np.array([1.0, -0.5, 1.0]), backend)
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_infinite_bounds_are_no_bounds(solver: str, route: str) -> None:
+    backend = backend_for(solver, route)
+    lower, upper = np.array([-np.inf, -1.0, -np.inf]), np.array([np.inf, np.inf, 1.0])
+    result = backend.solve(H3, np.array([-3.0, 4.0, -8.0]), lower, upper)
+    # The unconstrained minimiser (3, -2, 2) with x1 >= -1 and x2 <= 1.
+    check(result, np.array([3.0, -1.0, 1.0]), atol(solver, route))
+    assert result.primal_residual <= atol(solver, route)
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_with_equality(solver: str, persistent: bool) -> None:
-    # min |x|^2 / 2 with x0 + x1 + x2 = 1: the point of the plane nearest the origin.
-    backend = backend_for(solver, persistent)
-    result = backend.solve(np.eye(3), np.zeros(3), *BOX, A=np.ones((1, 3)), b=np.array([1.0]))
-    check(result, np.full(3, 1.0 / 3.0), backend)
+def test_primal_residual_of_a_solution_outside_its_constraints() -> None:
+    """A back-end whose answer violates everything: the residual is the worst violation,
+    worked out by hand (box 0.5 and 1.0, equality |-0.5 - 1| = 1.5, inequality 1.3)."""
+
+    class Outside(QPBackend):
+        name = "outside"
+
+        def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+            return self._finish(np.array([1.5, -2.0, 0.0]), True, 7, time.perf_counter(),
+                                "solved", lower, upper, A, b, G, h)
+
+    A, b = np.ones((1, 3)), np.array([1.0])
+    G, h = np.array([[1.0, 0.0, 0.0]]), np.array([0.2])
+    result = Outside().solve(np.eye(3), np.zeros(3), *BOX, A, b, G, h)
+    assert result.found and result.iterations == 7
+    assert result.primal_residual == 1.5
+    assert residual_by_hand(result.x, *BOX, A, b, G, h) == 1.5
+    assert Outside().solve(np.eye(3), np.zeros(3), *BOX, G=G, h=h).primal_residual == 1.3
+    assert Outside().solve(np.eye(3), np.zeros(3), *BOX).primal_residual == 1.0
+    assert primal_residual(np.array([0.5]), np.array([0.0]), np.array([1.0])) == 0.0
+    assert QPResult(None, False).primal_residual != QPResult(None, False).primal_residual
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_with_inequality(solver: str, persistent: bool) -> None:
-    # min |x|^2 / 2 - 3 x0 with x0 + x1 <= 0.5: x0 at its bound 1, x1 = -0.5 (KKT by hand:
-    # multiplier 0.5 on the row, 1.5 on x0's bound).
-    backend = backend_for(solver, persistent)
-    result = backend.solve(np.eye(3), np.array([-3.0, 0.0, 0.0]), *BOX,
-                           G=np.array([[1.0, 1.0, 0.0]]), h=np.array([0.5]))
-    check(result, np.array([1.0, -0.5, 0.0]), backend)
+def test_objective_scale_reads_the_diagonal() -> None:
+    assert objective_scale(np.diag([1e-4, 2e-4])) == 5e3
+    assert objective_scale(np.zeros((2, 2))) == 1.0
+    assert objective_scale(np.zeros((0, 0))) == 1.0
+    assert objective_scale(np.diag([np.nan, 1.0])) == 1.0
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_with_equality_and_inequality(solver: str, persistent: bool) -> None:
-    # min |x|^2 / 2 - (2, 0, 1) x with x0 = x1 and x0 + x1 + x2 <= 0.5. With the row
-    # active, x = (s, s, 0.5 - 2 s) and the objective 3 s^2 - s + const gives s = 1/6:
-    # x = (1/6, 1/6, 1/6), multipliers 5/6 (row) and 1 (equality).
-    backend = backend_for(solver, persistent)
-    result = backend.solve(np.eye(3), -np.array([2.0, 0.0, 1.0]), *BOX,
-                           A=np.array([[1.0, -1.0, 0.0]]), b=np.array([0.0]),
-                           G=np.ones((1, 3)), h=np.array([0.5]))
-    check(result, np.full(3, 1.0 / 6.0), backend)
-
-
+# --- failures: reported, never raised --------------------------------------------------------
 INFEASIBLE = {
-    "equality outside the box": dict(A=np.array([[1.0, 0.0, 0.0]]), b=np.array([5.0])),
-    "inequality outside the box": dict(G=np.array([[1.0, 0.0, 0.0]]), h=np.array([-2.0])),
+    "equality outside the box": {"A": np.array([[1.0, 0.0, 0.0]]), "b": np.array([5.0])},
+    "inequality outside the box": {"G": np.array([[1.0, 0.0, 0.0]]), "h": np.array([-2.0])},
+    "equalities in conflict": {"A": np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]),
+                               "b": np.array([0.5, -0.5])},
 }
 
 
 @pytest.mark.parametrize("case", sorted(INFEASIBLE))
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_infeasible_is_not_found_and_does_not_raise(solver: str, persistent: bool,
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_infeasible_is_not_found_and_does_not_raise(solver: str, route: str,
                                                     case: str) -> None:
-    backend = backend_for(solver, persistent)
+    backend = backend_for(solver, route)
     result = backend.solve(np.eye(3), np.zeros(3), *BOX, **INFEASIBLE[case])
-    assert not result.found
-    assert result.x is None
-    assert result.status
-    # The back-end still works afterwards.
-    check(backend.solve(H3, np.array([-3.0, 1.0, -8.0]), *BOX), np.array([1.0, -0.5, 1.0]),
-          backend)
+    assert not result.found and result.x is None and result.status
+    assert math.isnan(result.primal_residual)
+    # The back-end still works afterwards (a workspace left broken would show here).
+    H, c, constraints, expected = KNOWN["box only"]
+    check(backend.solve(H, c, *BOX, **constraints), expected, atol(solver, route))
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_non_finite_problem_is_not_found(solver: str, persistent: bool) -> None:
-    backend = backend_for(solver, persistent)
-    result = backend.solve(np.eye(3), np.array([1.0, np.nan, 0.0]), *BOX)
+def _corrupt(entry: str, value: float) -> dict:
+    """The "equality and inequality" QP with one entry of one array set to ``value``."""
+    H, c, constraints, _ = KNOWN["equality and inequality"]
+    problem = {"H": H.copy(), "c": c.copy(), "lower": BOX[0].copy(), "upper": BOX[1].copy(),
+               **{key: array.copy() for key, array in constraints.items()}}
+    problem[entry].reshape(-1)[0] = value
+    return problem
+
+
+NON_FINITE = {f"{entry} NaN": (entry, math.nan)
+              for entry in ("H", "c", "lower", "upper", "A", "b", "G", "h")}
+NON_FINITE["c infinite"] = ("c", math.inf)
+NON_FINITE["H infinite"] = ("H", math.inf)
+#: Library bugs these cases show, by (solver, route, case); strict, so a fix is noticed.
+KNOWN_BUGS: dict = {}
+
+
+@pytest.mark.parametrize("case", sorted(NON_FINITE))
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_non_finite_problem_is_not_found(solver: str, route: str, case: str,
+                                        request: pytest.FixtureRequest) -> None:
+    backend = backend_for(solver, route)
+    if (solver, route, case) in KNOWN_BUGS:
+        request.applymarker(pytest.mark.xfail(reason=KNOWN_BUGS[solver, route, case],
+                                              strict=True))
+    problem = _corrupt(*NON_FINITE[case])
+    result = backend.solve(**problem)
     assert not result.found and result.x is None
-
-
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_objective_scale_does_not_change_the_solution(solver: str, persistent: bool) -> None:
-    # A hand's H is ~1e-4 at most; the back-ends rescale so that tolerances still bite.
-    backend = backend_for(solver, persistent)
-    for scale in (1e-8, 1.0, 1e6):
-        result = backend.solve(scale * H3, scale * np.array([-3.0, 1.0, -8.0]), *BOX)
-        check(result, np.array([1.0, -0.5, 1.0]), backend)
+    assert "NaN or infinite" in result.status
 
 
 def test_nan_solution_is_not_found() -> None:
     class NanBackend(QPBackend):
         def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
-            return self._finish(np.full(c.shape, np.nan), True, 1, 0.0, "solved")
+            return self._finish(np.full(c.shape, np.nan), True, 1, 0.0, "solved", lower,
+                                upper)
 
     backend = NanBackend()
     result = backend.solve(np.eye(2), np.zeros(2), -np.ones(2), np.ones(2))
     assert not result.found and result.x is None and backend.previous is None
+    assert math.isnan(result.primal_residual)
 
 
-# --- exceptions inside the solver are caught ----------------------------------------------
 def _raise(*args, **kwargs):
     raise RuntimeError("injected solver crash")
 
 
+#: How to make each back-end's solver library raise inside ``solve``, by back-end class.
 RAISING = {
-    "daqp": lambda backend: setattr(backend, "_daqp", types.SimpleNamespace(solve=_raise)),
-    "osqp": lambda backend: setattr(backend, "_osqp", types.SimpleNamespace(OSQP=_raise)),
-    "proxqp": lambda backend: setattr(backend, "_proxqp", types.SimpleNamespace(
+    DaqpBackend: lambda backend: setattr(backend, "_daqp",
+                                         types.SimpleNamespace(solve=_raise)),
+    OsqpBackend: lambda backend: setattr(backend, "_osqp", types.SimpleNamespace(OSQP=_raise)),
+    ProxqpBackend: lambda backend: setattr(backend, "_proxqp", types.SimpleNamespace(
         dense=types.SimpleNamespace(QP=_raise))),
-    "quadprog": lambda backend: setattr(backend, "_quadprog",
-                                        types.SimpleNamespace(solve_qp=_raise)),
+    QuadprogBackend: lambda backend: setattr(backend, "_quadprog",
+                                             types.SimpleNamespace(solve_qp=_raise)),
+    QpsolversBackend: lambda backend: setattr(backend, "_qpsolvers", types.SimpleNamespace(
+        Problem=qpsolvers.Problem, solve_problem=_raise)),
 }
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_exception_inside_the_solver_is_a_failed_solve(solver: str, persistent: bool) -> None:
-    backend = backend_for(solver, persistent)
-    if isinstance(backend, QpsolversBackend):
-        backend._qpsolvers = types.SimpleNamespace(Problem=qpsolvers.Problem,
-                                                   solve_problem=_raise)
-    else:
-        RAISING[solver](backend)
+def test_every_registered_backend_has_a_crash_injection() -> None:
+    assert set(BACKENDS.values()) | {QpsolversBackend} <= set(RAISING)
+
+
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_exception_inside_the_solver_is_a_failed_solve(solver: str, route: str) -> None:
+    backend = backend_for(solver, route)
+    RAISING[type(backend)](backend)
     result = backend.solve(np.eye(3), np.zeros(3), *BOX)
     assert not result.found and result.x is None
     assert "injected solver crash" in result.status
 
 
 # --- persistent workspaces and warm starts -------------------------------------------------
-def _workspace(backend: QPBackend):
-    return backend._solver if isinstance(backend, OsqpBackend) else backend._qp
-
-
 def _problem(rng: np.random.Generator, n: int = 6):
     M = rng.normal(size=(n, n))
-    H = M @ M.T + 0.1 * np.eye(n)
-    return H, rng.normal(size=n), np.full(n, -0.5), np.full(n, 0.5)
+    return M @ M.T + 0.1 * np.eye(n), rng.normal(size=n), np.full(n, -0.5), np.full(n, 0.5)
 
 
-@pytest.mark.parametrize("solver", ["osqp", "proxqp"])
+WORKSPACE_SOLVERS = [solver for solver in INSTALLED
+                     if solver in BEHAVIOUR and BEHAVIOUR[solver].workspace]
+
+
+@pytest.mark.parametrize("solver", WORKSPACE_SOLVERS)
 def test_workspace_is_kept_for_one_shape_and_remade_for_another(solver: str) -> None:
-    backend = backend_for(solver, persistent=True)
-    assert isinstance(backend, (OsqpBackend, ProxqpBackend))
+    backend = backend_for(solver, "adapter")
+    attribute = behaviour(solver).workspace
     rng = np.random.default_rng(0)
-    backend.solve(*_problem(rng))
-    workspace = _workspace(backend)
+    assert backend.solve(*_problem(rng)).found
+    workspace = getattr(backend, attribute)
+    assert workspace is not None
     for _ in range(5):
         assert backend.solve(*_problem(rng)).found
-        assert _workspace(backend) is workspace
+        assert getattr(backend, attribute) is workspace
     H, c, lower, upper = _problem(rng)
     assert backend.solve(H, c, lower, upper, A=np.ones((1, 6)), b=np.array([0.1])).found
-    assert _workspace(backend) is not workspace
-    workspace = _workspace(backend)
+    changed = getattr(backend, attribute)
+    assert changed is not workspace
     assert backend.solve(H, -c, lower, upper, A=np.ones((1, 6)), b=np.array([0.2])).found
-    assert _workspace(backend) is workspace
+    assert getattr(backend, attribute) is changed
     backend.reset()
-    assert _workspace(backend) is None and backend.previous is None
+    assert getattr(backend, attribute) is None and backend.previous is None
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
-def test_warm_start_gives_the_cold_answer(solver: str, persistent: bool) -> None:
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_warm_start_gives_the_cold_answer(solver: str, route: str) -> None:
     """A sequence of slowly changing QPs (a control loop): warm equals cold every time."""
-    backend = backend_for(solver, persistent)
+    backend = backend_for(solver, route)
     rng = np.random.default_rng(1)
     H0, c0, lower, upper = _problem(rng)
     A, G = rng.normal(size=(1, 6)), rng.normal(size=(2, 6))
@@ -223,24 +367,48 @@ def test_warm_start_gives_the_cold_answer(solver: str, persistent: bool) -> None
         c = c0 + 0.05 * np.sin(0.3 * k + np.arange(6))
         args = (H, c, lower, upper, A, np.array([0.01 * k]), G, np.array([0.2, 0.1]))
         warm = backend.solve(*args)
-        cold = make_backend(solver, persistent=persistent).solve(*args)
+        cold = make_backend(solver, persistent=route == "adapter").solve(*args)
         assert warm.found and cold.found
-        np.testing.assert_allclose(warm.x, cold.x, atol=tolerance(backend))
+        np.testing.assert_allclose(warm.x, cold.x, rtol=0.0, atol=atol(solver, route))
 
 
-def test_daqp_warm_start_marks_the_previous_active_set() -> None:
-    need("daqp")
-    backend = make_backend("daqp")
-    assert isinstance(backend, DaqpBackend)
-    backend.solve(H3, np.array([-3.0, 1.0, -8.0]), *BOX)
-    # x0 and x2 sit on their upper bounds: DAQP starts the next solve there.
-    assert backend._active is not None and backend._active.tolist() == [1, 0, 1]
-    cold = DaqpBackend(warm_start=False).solve(H3, np.array([-2.0, 1.0, -9.0]), *BOX)
-    warm = backend.solve(H3, np.array([-2.0, 1.0, -9.0]), *BOX)
-    np.testing.assert_allclose(warm.x, cold.x, atol=1e-12)
+@pytest.mark.parametrize("rows", ["box only", "with a row"])
+def test_daqp_warm_start_starts_from_the_previous_active_set(rows: str) -> None:
+    """x0 and x2 of the box QP sit on their bounds: cold, DAQP takes 3 iterations to find
+    that (measured), warm-started from the previous active set 1, to the same answer;
+    ``warm_start=False`` and ``reset`` start cold again."""
+    installed("daqp")
+    H, c, _, expected = KNOWN["box only"]
+    # An inactive row sends the solve through the general path rather than the box one.
+    extra = {} if rows == "box only" else {"G": np.array([[0.0, 1.0, 0.0]]),
+                                          "h": np.array([5.0])}
+    warm, cold = make_backend("daqp"), make_backend("daqp", warm_start=False)
+    assert isinstance(warm, DaqpBackend)
+    first = warm.solve(H, c, *BOX, **extra)
+    assert first.iterations == 3
+    for _ in range(2):
+        again = warm.solve(H, c, *BOX, **extra)
+        check(again, expected, 1e-12)
+        assert again.iterations == 1
+        assert cold.solve(H, c, *BOX, **extra).iterations == 3
+    # Another linear term, same active set: still the cold answer.
+    np.testing.assert_allclose(warm.solve(H3, np.array([-2.0, 1.0, -9.0]), *BOX, **extra).x,
+                               cold.solve(H3, np.array([-2.0, 1.0, -9.0]), *BOX, **extra).x,
+                               atol=1e-12)
+    warm.reset()
+    assert warm.solve(H, c, *BOX, **extra).iterations == 3
 
 
-# --- construction ----------------------------------------------------------------------------
+def test_daqp_zero_tolerance_defaults_and_its_cold_retry() -> None:
+    installed("daqp")
+    assert make_backend("daqp").options["zero_tol"] == 1e-15
+    assert make_backend("daqp")._fallback["zero_tol"] == 1e-11
+    # A zero_tol of the caller's is used as it is, without the retry.
+    custom = make_backend("daqp", zero_tol=1e-13)
+    assert custom.options["zero_tol"] == 1e-13 and custom._fallback is None
+
+
+# --- the registry ------------------------------------------------------------------------------
 def test_unknown_solver_names_the_installed_ones_and_pip() -> None:
     with pytest.raises(SolverNotInstalled) as raised:
         make_backend("nope")
@@ -251,24 +419,65 @@ def test_unknown_solver_names_the_installed_ones_and_pip() -> None:
 
 
 def test_installed_solvers_is_qpsolvers_list() -> None:
-    assert installed_solvers() == sorted(qpsolvers.available_solvers)
+    assert installed_solvers() == sorted(qpsolvers.available_solvers) == INSTALLED
 
 
-@pytest.mark.parametrize("solver", ALL_KNOWN)
+@pytest.mark.parametrize("solver", INSTALLED)
 def test_make_backend_routes(solver: str) -> None:
-    need(solver)
+    known = behaviour(solver)
     backend = make_backend(solver)
-    expected = PERSISTENT_BACKENDS.get(solver, QpsolversBackend)
-    assert type(backend) is expected and backend.name == solver
+    assert type(backend) is (known.adapter or QpsolversBackend) and backend.name == solver
     fallback = make_backend(solver, persistent=False)
     assert type(fallback) is QpsolversBackend and fallback.name == solver
 
 
+def test_register_backend_replaces_the_adapter_of_a_solver() -> None:
+    solver = INSTALLED[0]
+    original = BACKENDS.get(solver)
+
+    @register_backend
+    class Replacement(QPBackend):
+        name = solver
+
+        def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+            return self._finish(np.zeros_like(c), True, 0, time.perf_counter(), "zero",
+                                lower, upper)
+
+    try:
+        assert BACKENDS[solver] is Replacement
+        backend = make_backend(solver, custom_option=3)
+        assert type(backend) is Replacement and backend.options == {"custom_option": 3}
+        assert make_backend(solver).solve(np.eye(1), np.ones(1), -np.ones(1),
+                                          np.ones(1)).status == "zero"
+    finally:
+        if original is None:
+            del BACKENDS[solver]
+        else:
+            BACKENDS[solver] = original
+    assert type(make_backend(solver)) is (original or QpsolversBackend)
+
+
+def test_register_backend_refuses_what_is_not_a_named_backend() -> None:
+    class Nameless(QPBackend):
+        def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+            raise NotImplementedError
+
+    for candidate in (Nameless, object, "daqp"):
+        with pytest.raises(InvalidParameter, match="QPBackend subclass"):
+            register_backend(candidate)
+
+
 def test_osqp_defaults_are_tight_and_use_the_current_option_names() -> None:
-    need("osqp")
+    installed("osqp")
     backend = make_backend("osqp")
     assert backend.options["eps_abs"] <= 1e-9 and backend.options["polishing"] is True
     assert "polish" not in backend.options  # deprecated in osqp 1.x (DeprecationWarning)
     custom = make_backend("osqp", eps_abs=1e-3, eps_rel=1e-3, polishing=False)
     assert custom.options == {"eps_abs": 1e-3, "eps_rel": 1e-3, "polishing": False,
                               "verbose": False}
+
+
+def test_proxqp_defaults() -> None:
+    installed("proxqp")
+    assert make_backend("proxqp").options == {"eps_abs": 1e-9, "eps_rel": 0.0,
+                                              "max_iter": 1000}

@@ -1,5 +1,10 @@
 """Controllers behind one interface: the CLIK baseline and the QP controllers.
 
+* :mod:`.clik`: the paper's baseline (:mod:`.pseudo_inverse` holds its equations);
+* :mod:`.weighted` (``qp-weighted``), :mod:`.hierarchy` (``qp-hierarchy``) and
+  :mod:`.mink_reference` (``mink-ik``), sharing :mod:`.qp_controller`, with the
+  hold-or-project policy of :mod:`.safety`.
+
 Example:
     >>> from qpretarget.control import CONTROLLERS
     >>> sorted(name for name in CONTROLLERS if name.startswith("clik"))
@@ -8,20 +13,19 @@ Example:
 
 from .base import CONTROLLERS as CONTROLLERS
 from .base import Controller as Controller
+from .base import ControllerStats as ControllerStats
 from .base import make_controller as make_controller
 from .base import register_controller as register_controller
 from .clik import AugmentedTaskCLIK as AugmentedTaskCLIK
 from .clik import CLIKController as CLIKController
 from .clik import PrioritizedTaskCLIK as PrioritizedTaskCLIK
 from .clik import SingleTaskCLIK as SingleTaskCLIK
+from .hierarchy import HierarchicalQP as HierarchicalQP
+from .mink_reference import MinkIK as MinkIK
 from .pseudo_inverse import JointLimitWeighting as JointLimitWeighting
 from .pseudo_inverse import damped_weighted_pseudo_inverse as damped_weighted_pseudo_inverse
 from .pseudo_inverse import joint_limit_criterion as joint_limit_criterion
 from .pseudo_inverse import joint_limit_gradient as joint_limit_gradient
 from .pseudo_inverse import prioritized_solution as prioritized_solution
-from .qp import HierarchicalQP as HierarchicalQP
-from .qp import MinkIK as MinkIK
-from .qp import QPController as QPController
-from .qp import WeightedQP as WeightedQP
-from .solvers import installed_solvers as installed_solvers
-from .solvers import make_backend as make_backend
+from .qp_controller import QPController as QPController
+from .weighted import WeightedQP as WeightedQP

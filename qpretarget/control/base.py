@@ -11,10 +11,12 @@ from __future__ import annotations
 import abc
 import inspect
 import math
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
+from ..config import Config
 from ..exceptions import InvalidParameter, UnknownController
 from ..keypoints import TIP_AND_DIP_POINTS
 from ..models import RobotModel
@@ -33,6 +35,45 @@ ControllerType = TypeVar("ControllerType", bound="type[Controller]")
 CLAMP_COUNT_TOLERANCE = 1e-9
 
 
+@dataclass
+class ControllerStats:
+    """Counters of what a controller did since construction.
+
+    Attributes:
+        steps: Control steps taken.
+        clamped_steps: Steps whose raw result left the limits by more than
+            :data:`CLAMP_COUNT_TOLERANCE` and was clamped.
+        clamped_joints: Joint entries so clamped, summed over steps.
+        skipped_steps: Steps that held the configuration because the targets were not
+            finite.
+        gain_clipped_steps: CLIK steps whose gain was clipped to 1 / dt.
+        failed_solves: QP solves that failed; the step (or the level below the first of a
+            hierarchy) kept what it had.
+        projected_solves: QP solutions outside their box bounds by more than rounding,
+            projected onto them.
+        solver_iterations: Solver iterations, summed (0 where a solver does not say).
+        basis_retries: Hierarchy levels solved again on a basis of the kept rows.
+
+    Example:
+        >>> ControllerStats(steps=3).as_dict()["steps"]
+        3
+    """
+
+    steps: int = 0
+    clamped_steps: int = 0
+    clamped_joints: int = 0
+    skipped_steps: int = 0
+    gain_clipped_steps: int = 0
+    failed_solves: int = 0
+    projected_solves: int = 0
+    solver_iterations: int = 0
+    basis_retries: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters by name (for JSON and results files)."""
+        return asdict(self)
+
+
 class Controller(abc.ABC):
     """A control law that moves the robot toward the current targets, one step at a time.
 
@@ -41,24 +82,28 @@ class Controller(abc.ABC):
     ``[robot.lower, robot.upper]``. Subclasses set :attr:`name`, implement :meth:`step`
     and register with :func:`register_controller`.
 
+    A controller whose parameters are data declares their :class:`~qpretarget.config.Config`
+    subclass as :attr:`config_class`, builds :attr:`config` from its keyword arguments and
+    takes its values from it: the checks live in the configuration, once.
+
     Attributes:
         name: The registry name, e.g. ``"clik-prioritized"``.
         robot: The robot model the controller drives.
-        stats: Counters of what happened since construction: ``steps``,
-            ``clamped_steps`` (steps whose raw result left the limits by more than
-            :data:`CLAMP_COUNT_TOLERANCE` and was clamped), ``clamped_joints`` (joint
-            entries so clamped, summed over steps) and
-            ``skipped_steps`` (steps that held the configuration because the targets were
-            not finite). Subclasses may add their own counters.
+        stats: Counters of what happened since construction (:class:`ControllerStats`).
+        config: The configuration it was built with (None for a controller without a
+            :attr:`config_class`). Tasks edited afterwards are not written back into it.
 
     Example:
         >>> from qpretarget.models import load_model
         >>> controller = make_controller("clik-single", load_model("shadow_hand"))
-        >>> controller.stats["steps"], controller.tracked_points
+        >>> controller.stats.steps, controller.tracked_points
         (0, (4, 8, 12, 16, 20))
     """
 
     name: ClassVar[str] = ""
+    #: The configuration class of the parameters (None: the constructor's own arguments).
+    config_class: ClassVar[type[Config] | None] = None
+    config: Config | None = None
 
     def __init__(self, robot: RobotModel, **params: Any):
         if params:
@@ -66,8 +111,26 @@ class Controller(abc.ABC):
                 f"{type(self).__name__} got unknown parameters {sorted(params)}; see its "
                 "docstring for the accepted ones.")
         self.robot = robot
-        self.stats: dict[str, int] = {"steps": 0, "clamped_steps": 0, "clamped_joints": 0,
-                                      "skipped_steps": 0}
+        self.stats = ControllerStats()
+
+    @classmethod
+    def from_config(cls, robot: RobotModel, config: Config | dict[str, Any] | None = None,
+                    ) -> Controller:
+        """Build the controller from its configuration (an instance of
+        :attr:`config_class`, its dict, or None for the defaults).
+
+        Example:
+            >>> from qpretarget.control import SingleTaskCLIK
+            >>> from qpretarget.models import load_model
+            >>> SingleTaskCLIK.from_config(load_model("shadow_hand"), {"gain": 5.0}).gain
+            5.0
+        """
+        if cls.config_class is None:
+            raise InvalidParameter(
+                f"{cls.__name__} has no config_class; pass its parameters as keyword "
+                "arguments.")
+        config = cls.config_class.coerce(config, owner=f"Controller {cls.name!r}")
+        return cls(robot, **config.to_kwargs())
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
@@ -143,14 +206,14 @@ class Controller(abc.ABC):
             >>> from qpretarget.models import load_model
             >>> controller = make_controller("clik-single", load_model("shadow_hand"))
             >>> q = controller.clamp(controller.robot.upper + 1.0)
-            >>> controller.stats["clamped_joints"]
+            >>> controller.stats.clamped_joints
             24
         """
         outside = int(np.count_nonzero((q < self.robot.lower - CLAMP_COUNT_TOLERANCE)
                                        | (q > self.robot.upper + CLAMP_COUNT_TOLERANCE)))
         if outside:
-            self.stats["clamped_steps"] += 1
-            self.stats["clamped_joints"] += outside
+            self.stats.clamped_steps += 1
+            self.stats.clamped_joints += outside
         return np.clip(q, self.robot.lower, self.robot.upper, out=out)
 
     def check_step_inputs(self, q: np.ndarray, dt: float) -> np.ndarray:
@@ -207,34 +270,75 @@ def register_controller(cls: ControllerType) -> ControllerType:
     return cls
 
 
-def make_controller(name: str, robot: RobotModel, **params: Any) -> Controller:
-    """Build a registered controller by name.
+def controller_parameters(name: str) -> tuple[str, ...] | None:
+    """The parameters a registered controller takes, or None when it takes any keyword.
 
-    Args:
-        name: A key of :data:`CONTROLLERS`, e.g. ``"clik-prioritized"``.
-        robot: The robot model to drive.
-        **params: The controller's parameters (see its class docstring).
+    They are the fields of its :attr:`~Controller.config_class`, or, for a controller
+    without one, its constructor's keyword arguments.
 
     Raises:
-        UnknownController: For a name that is not registered (the message lists them).
-        InvalidParameter: For a parameter the controller does not take or out of range.
+        UnknownController: For a name that is not registered.
 
     Example:
-        >>> from qpretarget.models import load_model
-        >>> make_controller("clik-prioritized", load_model("shadow_hand"), gain=10.0).gain
-        10.0
+        >>> controller_parameters("qp-hierarchy")[-1]
+        'rank_tolerance'
     """
     if name not in CONTROLLERS:
         raise UnknownController(name, CONTROLLERS)
     cls = CONTROLLERS[name]
+    if cls.config_class is not None:
+        return cls.config_class.keys()
     signature = inspect.signature(cls.__init__)
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD
-                    for p in signature.parameters.values())
-    accepted = [p for p in signature.parameters if p not in ("self", "robot")
-                and signature.parameters[p].kind is not inspect.Parameter.VAR_KEYWORD]
-    unknown = sorted(set(params) - set(accepted))
-    if unknown and not takes_any:
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.parameters.values()):
+        return None
+    return tuple(p for p in signature.parameters if p not in ("self", "robot"))
+
+
+def make_controller(name: str, robot: RobotModel, config: Config | dict[str, Any] | None = None,
+                    **params: Any) -> Controller:
+    """Build a registered controller by name, from its configuration and/or keywords.
+
+    Args:
+        name: A key of :data:`CONTROLLERS`, e.g. ``"clik-prioritized"``.
+        robot: The robot model to drive.
+        config: Its configuration: an instance of the controller's
+            :attr:`~Controller.config_class` (:class:`~qpretarget.config.QPConfig`,
+            :class:`~qpretarget.config.HierarchyConfig`,
+            :class:`~qpretarget.config.CLIKConfig`), its dict, a JSON file's path, or None
+            for the defaults.
+        **params: Parameters that override ``config``'s (see the controller's docstring).
+
+    Raises:
+        UnknownController: For a name that is not registered (the message lists them).
+        InvalidParameter: For a parameter the controller does not take (the message lists
+            those it takes) or out of range.
+
+    Example:
+        >>> from qpretarget.config import QPConfig
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> make_controller("clik-prioritized", robot, gain=10.0).gain
+        10.0
+        >>> controller = make_controller("qp-weighted", robot, QPConfig(iterations=3),
+        ...                              solver="quadprog")
+        >>> controller.config.solver, controller.config.iterations
+        ('quadprog', 3)
+    """
+    if name not in CONTROLLERS:
+        raise UnknownController(name, CONTROLLERS)
+    cls = CONTROLLERS[name]
+    owner = f"Controller {name!r}"
+    if cls.config_class is not None:
+        config = cls.config_class.coerce(config, owner=owner)
+        cls.config_class.refuse_unknown(params, owner)
+        return cls(robot, **dict(config.to_kwargs(), **params))
+    if config is not None:
+        raise InvalidParameter(f"{owner} has no configuration class; pass its parameters as "
+                               "keyword arguments.")
+    accepted = controller_parameters(name)
+    unknown = sorted(set(params) - set(accepted)) if accepted is not None else []
+    if unknown:
         raise InvalidParameter(
-            f"Controller {name!r} does not take {', '.join(unknown)}; it takes: "
+            f"{owner} does not take {', '.join(unknown)}; it takes: "
             f"{', '.join(accepted) or 'no parameters'}.")
     return cls(robot, **params)

@@ -2,7 +2,11 @@
 
 Each finger is solved on its own joints in the hand frame (finger joints do not move the
 palm), and the arm on a 6-D palm pose task in the world frame (Sec. III-D/E of the paper,
-eq. 12-17 and Algorithm 1, corrected by ``paper-notes.md`` items 1-4).
+eq. 12-17 and Algorithm 1, corrected by ``paper-notes.md`` items 1-4). The errors and
+Jacobians come from the same task objects the QP controllers solve
+(:class:`~qpretarget.tasks.FingertipTask`, :class:`~qpretarget.tasks.DipTask`,
+:class:`~qpretarget.tasks.PalmPoseTask`); the paper's equations are in
+:mod:`qpretarget.control.pseudo_inverse`.
 
 Example:
     >>> import numpy as np
@@ -20,125 +24,19 @@ from __future__ import annotations
 
 from typing import ClassVar, Literal
 
-import mujoco
+import mink
 import numpy as np
 
-from ..exceptions import InvalidParameter
-from ..keypoints import DIP_INDICES, FINGERS, TIP_AND_DIP_POINTS, TIP_INDICES, TIP_POINTS
+from ..config import CLIKConfig
+from ..keypoints import FINGERS, TIP_AND_DIP_POINTS, TIP_POINTS
 from ..models import RobotModel
 from ..targets import Targets
+from ..tasks import DipTask, FingertipTask, PalmPoseTask
+from ..tasks.keypoint_position_task import KeypointPositionTask, KeypointRowWriter
 from .base import Controller, register_controller
-from .pseudo_inverse import DEFAULT_LIMIT_EPS, JointLimitWeighting, prioritized_solution
+from .pseudo_inverse import JointLimitWeighting, prioritized_solution
 
 Task = tuple[np.ndarray, np.ndarray]
-
-
-def hand_frame_point(robot: RobotModel, data: mujoco.MjData, index: int, dofs: np.ndarray,
-                     jac_buffer: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    r"""A keypoint and its Jacobian in the hand frame, on the given joints, after forward().
-
-    .. math::
-
-        p_h = R^T (p_w - o), \qquad J_h = R^T J_w[:, \text{dofs}]
-
-    with :math:`(o, R)` the hand-frame pose in the world. This is the hand-frame
-    Jacobian for the finger joints only: they do not move the hand frame, so
-    :math:`o, R` do not depend on them. (The arm joints move :math:`p_w` but not
-    :math:`p_h`.)
-
-    Args:
-        robot: The robot model.
-        data: MuJoCo data after :meth:`RobotModel.forward`.
-        index: Keypoint index (MediaPipe order).
-        dofs: Dof indices of the columns to keep (a finger's joints).
-        jac_buffer: Optional (3, nv) scratch array, to avoid an allocation.
-
-    Returns:
-        ``p_h`` (3,) [m] and ``J_h`` (3, len(dofs)) [m/rad].
-
-    Example:
-        >>> import mujoco
-        >>> from qpretarget.models import load_model
-        >>> robot = load_model("shadow_hand")
-        >>> data = mujoco.MjData(robot.model); robot.forward(data, robot.initial_q())
-        >>> point, jac = hand_frame_point(robot, data, 8, robot.finger_dofs["index"])
-        >>> jac.shape
-        (3, 4)
-    """
-    body = int(robot.keypoint_body_ids[index])
-    rotation = data.xmat[robot.hand_body_id].reshape(3, 3)
-    point_world = data.xpos[body] + data.xmat[body].reshape(3, 3) @ robot.keypoint_offsets[index]
-    if jac_buffer is None:
-        jac_buffer = np.zeros((3, robot.model.nv))
-    mujoco.mj_jac(robot.model, data, jac_buffer, None, point_world, body)
-    point = rotation.T @ (point_world - data.xpos[robot.hand_body_id])
-    return point, rotation.T @ jac_buffer[:, dofs]
-
-
-def palm_pose_error(robot: RobotModel, data: mujoco.MjData, position: np.ndarray,
-                    rotation: np.ndarray, dofs: np.ndarray | None = None,
-                    jac_buffer: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    r"""Error and Jacobian of the 6-D palm pose task in the world frame, after forward().
-
-    .. math::
-
-        e = \begin{bmatrix} p_d - o \\ \log(R_d R^T)^\vee \end{bmatrix}, \qquad
-        J = \begin{bmatrix} J_p \\ J_\omega \end{bmatrix}[:, \text{dofs}]
-
-    :math:`o, R` are the hand-frame (palm body) origin and orientation, the orientation
-    error is the rotation vector of :math:`R_d R^T` (world frame, angle in
-    :math:`[0, \pi]`), and :math:`J_p, J_\omega` come from ``mujoco.mj_jacBody``
-    (translational at the body origin, angular in the world frame). CLIK uses
-    :math:`\dot e_\omega \approx -\omega`, exact for small errors.
-
-    Args:
-        robot: The robot model.
-        data: MuJoCo data after :meth:`RobotModel.forward`.
-        position: Desired palm origin in the world (3,) [m].
-        rotation: Desired palm orientation in the world, a rotation matrix (3, 3).
-        dofs: Dof indices of the columns to keep; default ``robot.arm_dofs``.
-        jac_buffer: Optional (6, nv) scratch array, to avoid an allocation.
-
-    Returns:
-        ``e`` (6,) [m, rad] and ``J`` (6, len(dofs)) [m/rad; rad/rad].
-
-    Example:
-        >>> import mujoco
-        >>> from qpretarget.models import load_model
-        >>> robot = load_model("shadow_hand")
-        >>> data = mujoco.MjData(robot.model); robot.forward(data, robot.initial_q())
-        >>> error, jac = palm_pose_error(robot, data, *robot.hand_pose(data))
-        >>> float(np.abs(error).max()), jac.shape
-        (0.0, (6, 2))
-    """
-    if dofs is None:
-        dofs = robot.arm_dofs
-    if jac_buffer is None:
-        jac_buffer = np.zeros((6, robot.model.nv))
-    body = robot.hand_body_id
-    mujoco.mj_jacBody(robot.model, data, jac_buffer[:3], jac_buffer[3:], body)
-    error = np.empty(6)
-    error[:3] = position - data.xpos[body]
-    difference = rotation @ data.xmat[body].reshape(3, 3).T
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, difference.reshape(9))
-    # quat2Vel maps the quaternion to axis * angle with the angle wrapped into [-pi, pi].
-    mujoco.mju_quat2Vel(error[3:], quat, 1.0)
-    return error, jac_buffer[:, dofs]
-
-
-def _check_positive(name: str, value: float, unit: str) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value > 0.0):
-        raise InvalidParameter(f"{name} must be a positive finite number [{unit}], got {value}.")
-    return value
-
-
-def _check_nonnegative(name: str, value: float, unit: str) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value >= 0.0):
-        raise InvalidParameter(f"{name} must be a finite number >= 0 [{unit}], got {value}.")
-    return value
 
 
 class CLIKController(Controller):
@@ -148,12 +46,15 @@ class CLIKController(Controller):
 
     1. joint-limit weights :math:`w = ` :class:`JointLimitWeighting` (eq. 16-17), one call
        per step on all joints;
-    2. per finger, on its own joints: hand-frame points and Jacobians of the tracked
-       points (:func:`hand_frame_point`), errors :math:`e = x_d - x` (eq. 15), task
-       velocities :math:`v = \dot x_d + K e` (eq. 14) with :math:`\dot x_d = 0`, and
+    2. per finger, on its own joints: the hand-frame points and Jacobians of the tracked
+       points, from :attr:`tip_tasks` and :attr:`dip_tasks`, errors :math:`e = x_d - x`
+       (eq. 15, the tasks' error with mink's sign flipped), task velocities
+       :math:`v = \dot x_d + K e` (eq. 14) with :math:`\dot x_d = 0`, each task's rows
+       scaled by its ``cost`` (1 by default, which leaves the paper's law as it is), and
        :math:`\dot q_f` from the damped weighted pseudo-inverse (eq. 12) or Algorithm 1;
     3. when the targets have a palm pose, the arm joints on the 6-D palm task
-       (:func:`palm_pose_error`) with its own gain and damping; otherwise the arm holds;
+       (:attr:`palm_task`, with its exact Jacobian :math:`J_l^{-1} J_\omega` of the
+       rotation vector) with its own gain and damping; otherwise the arm holds;
     4. :math:`q^+ = q + \dot q\, \Delta t`, clamped into the joint limits, with the clamp
        counted in :attr:`stats` (``clamped_steps``, ``clamped_joints``).
 
@@ -175,34 +76,50 @@ class CLIKController(Controller):
     #: Whether the controller needs the DIP points (every mode but the single task).
     uses_dip: ClassVar[bool] = True
 
-    def __init__(self, robot: RobotModel, *, gain: float = 20.0, damping: float = 0.01,
-                 palm_gain: float = 10.0, palm_damping: float = 0.05,
-                 joint_limit_weighting: bool = True,
-                 first_weighting: Literal["growing", "unit"] = "growing",
-                 limit_eps: float = DEFAULT_LIMIT_EPS):
+    config_class: ClassVar[type[CLIKConfig]] = CLIKConfig
+    config: CLIKConfig
+
+    def __init__(self, robot: RobotModel, *, gain: float = CLIKConfig.gain,
+                 damping: float = CLIKConfig.damping, palm_gain: float = CLIKConfig.palm_gain,
+                 palm_damping: float = CLIKConfig.palm_damping,
+                 joint_limit_weighting: bool = CLIKConfig.joint_limit_weighting,
+                 first_weighting: Literal["growing", "unit"] = CLIKConfig.first_weighting,
+                 limit_eps: float = CLIKConfig.limit_eps):
         super().__init__(robot)
-        self.gain = _check_positive("gain", gain, "1/s")
-        self.damping = _check_nonnegative("damping", damping, "m/rad")
-        self.palm_gain = _check_positive("palm_gain", palm_gain, "1/s")
-        self.palm_damping = _check_nonnegative("palm_damping", palm_damping, "m/rad")
-        self.joint_limit_weighting = bool(joint_limit_weighting)
-        self.weighting = JointLimitWeighting(robot.lower, robot.upper, first_weighting,
-                                             limit_eps)
-        self.stats["gain_clipped_steps"] = 0
+        # Every value is checked once, by the configuration.
+        self.config = config = self.config_class.create(
+            f"Controller {self.name!r}", gain=gain, damping=damping, palm_gain=palm_gain,
+            palm_damping=palm_damping, joint_limit_weighting=joint_limit_weighting,
+            first_weighting=first_weighting, limit_eps=limit_eps)
+        self.gain = config.gain
+        self.damping = config.damping
+        self.palm_gain = config.palm_gain
+        self.palm_damping = config.palm_damping
+        self.joint_limit_weighting = config.joint_limit_weighting
+        self.weighting = JointLimitWeighting(robot.lower, robot.upper, config.first_weighting,
+                                             config.limit_eps)
         model = robot.model
-        # Preallocated per-step state: the step is a hot path.
-        self.data = mujoco.MjData(model)
-        self._point_jac = np.zeros((3, model.nv))
-        self._palm_jac = np.zeros((6, model.nv))
+        self.configuration = mink.Configuration(model)
+        self.data = self.configuration.data
+        #: The point tasks whose errors and Jacobians the law uses (hand frame).
+        self.tip_tasks = [FingertipTask(robot, finger) for finger in FINGERS]
+        self.dip_tasks = ([DipTask(robot, finger) for finger in FINGERS] if self.uses_dip
+                          else [])
+        self.point_tasks: list[KeypointPositionTask] = self.tip_tasks + self.dip_tasks
+        #: The palm pose task of the arm.
+        self.palm_task = PalmPoseTask(robot)
+        self._points = KeypointRowWriter(self.point_tasks, self.configuration)
         self._q_next = np.zeros(model.nq)
         self._ones = np.ones(model.nv)
         #: Joint velocity of the last step, before the clamp [rad/s or m/s].
         self.last_qdot = np.zeros(model.nv)
         #: Joint-limit weights of the last step [-].
         self.last_weights = np.ones(model.nv)
-        self._fingers = [(robot.finger_dofs[f], TIP_INDICES[f], DIP_INDICES[f])
-                         for f in FINGERS]
+        tips = len(self.tip_tasks)
+        self._fingers = [(robot.finger_dofs[f], k, tips + k if self.uses_dip else None)
+                         for k, f in enumerate(FINGERS)]
         self._tracked = np.array(self.tracked_points)
+        self._target_rows = np.zeros((len(self.point_tasks), 3))
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
@@ -241,41 +158,48 @@ class CLIKController(Controller):
             InvalidParameter: For a ``q`` of the wrong shape or not finite, or a bad ``dt``.
         """
         q = self.check_step_inputs(q, dt)
-        self.stats["steps"] += 1
+        self.stats.steps += 1
         points = targets.hand_points
         palm = targets.has_palm_pose
-        if not np.all(np.isfinite(points[self._tracked])) or (palm and not (
+        tracked = np.take(points, self._tracked, axis=0, out=self._target_rows)
+        if not np.all(np.isfinite(tracked)) or (palm and not (
                 np.all(np.isfinite(targets.palm_position))
                 and np.all(np.isfinite(targets.palm_rotation)))):
-            self.stats["skipped_steps"] += 1
+            self.stats.skipped_steps += 1
             return self.clamp(q, out=np.empty_like(q))
         gain = min(self.gain, 1.0 / dt)
         palm_gain = min(self.palm_gain, 1.0 / dt)
         if gain < self.gain or (palm and palm_gain < self.palm_gain):
-            self.stats["gain_clipped_steps"] += 1
-        robot, data = self.robot, self.data
-        robot.forward(data, q)
+            self.stats.gain_clipped_steps += 1
+        robot, configuration = self.robot, self.configuration
+        configuration.update(q)
+        KeypointPositionTask.set_targets(self.point_tasks, tracked)
+        errors, jacobians, costs = self._points.errors_and_jacobians()
         weights = self.weighting.weights(q) if self.joint_limit_weighting else self._ones
         self.last_weights[:] = weights
         qdot = self.last_qdot
         qdot[:] = 0.0
-        for dofs, tip_index, dip_index in self._fingers:
-            point, jac = hand_frame_point(robot, data, tip_index, dofs, self._point_jac)
-            tip = (jac, gain * (points[tip_index] - point))
-            dip = None
-            if self.uses_dip:
-                point, jac = hand_frame_point(robot, data, dip_index, dofs, self._point_jac)
-                dip = (jac, gain * (points[dip_index] - point))
-            qdot[dofs] = prioritized_solution(self.finger_tasks(tip, dip), self.damping,
-                                              weights[dofs])
+
+        def task(row: int, dofs: np.ndarray) -> Task:
+            # The tasks' error is x - x_d (mink's sign); the paper's is x_d - x.
+            cost = costs[row][:, None]
+            return cost * jacobians[row][:, dofs], -gain * (costs[row] * errors[row])
+
+        for dofs, tip_row, dip_row in self._fingers:
+            dip = None if dip_row is None else task(dip_row, dofs)
+            qdot[dofs] = prioritized_solution(self.finger_tasks(task(tip_row, dofs), dip),
+                                              self.damping, weights[dofs])
         if palm and len(robot.arm_dofs):
             # A fixed-base hand has only the two wrist joints here, so the 6-D task is
             # met as far as they allow: the damping keeps the rest finite (best effort).
-            error, jac = palm_pose_error(robot, data, targets.palm_position,
-                                         targets.palm_rotation, robot.arm_dofs,
-                                         self._palm_jac)
-            qdot[robot.arm_dofs] = prioritized_solution(
-                [(jac, palm_gain * error)], self.palm_damping, weights[robot.arm_dofs])
+            self.palm_task.set_target(targets.palm_position, targets.palm_rotation,
+                                      check=False)
+            arm = robot.arm_dofs
+            cost = self.palm_task.cost
+            jacobian = cost[:, None] * self.palm_task.compute_jacobian(configuration)[:, arm]
+            error = -palm_gain * (cost * self.palm_task.compute_error(configuration))
+            qdot[arm] = prioritized_solution([(jacobian, error)], self.palm_damping,
+                                             weights[arm])
         # Joints are hinges and slides only, so qpos and qvel index alike (models.py).
         np.multiply(qdot, dt, out=self._q_next)
         self._q_next += q
@@ -319,9 +243,12 @@ class SingleTaskCLIK(CLIKController):
         limit_eps: Distance to a limit, as a fraction of the range, below which the
             joint-limit gradient is clipped (keeps it finite on a limit) [-].
 
+    The arguments are the fields of a :class:`~qpretarget.config.CLIKConfig`, which checks
+    them; the controller keeps it as :attr:`config`.
+
     Raises:
         InvalidParameter: For a gain that is not positive, a negative damping, or an unknown
-            ``first_weighting``.
+            ``first_weighting`` (``error.parameter`` names the argument).
 
     Example:
         >>> import numpy as np

@@ -61,3 +61,20 @@ def rotation_target(rotation: npt.ArrayLike, owner: str) -> np.ndarray:
             "orthonormalise it (e.g. scipy.spatial.transform.Rotation.from_matrix) first."
         )
     return array.copy()
+
+
+def gain_value(gain: float, owner: str) -> float:
+    """Return a task gain as a float in [0, 1] (mink's range)."""
+    value = float(gain)
+    if not 0.0 <= value <= 1.0:
+        raise InvalidTaskDefinition(f"{owner} gain must be in [0, 1], got {gain!r}.")
+    return value
+
+
+def lm_damping_value(lm_damping: float, owner: str) -> float:
+    """Return a Levenberg-Marquardt damping as a finite float >= 0."""
+    value = float(lm_damping)
+    if not (np.isfinite(value) and value >= 0.0):
+        raise InvalidTaskDefinition(
+            f"{owner} lm_damping must be a finite number >= 0, got {lm_damping!r}.")
+    return value

@@ -2,22 +2,42 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import mujoco
 import numpy as np
 import numpy.typing as npt
 from mink import Configuration, Task
 
-from ..exceptions import TargetNotSet, UnknownFinger, UnknownKeypoint, UnknownTaskFrame
+from ..exceptions import (
+    InvalidParameter,
+    TargetNotSet,
+    UnknownFinger,
+    UnknownKeypoint,
+    UnknownTaskFrame,
+)
 from ..keypoints import FINGERS, KEYPOINT_INDEX, KEYPOINT_NAMES, NUM_KEYPOINTS
 from ..models import RobotModel
-from ._checks import cost_vector, point_target
+from ._checks import cost_vector, gain_value, lm_damping_value, point_target
 
 #: Frames a point task can work in.
 FRAMES: tuple[str, ...] = ("hand", "world")
 
+# A task's parameters live in one record of eight numbers: target (3), cost (3), gain,
+# lm_damping. Tasks solved together share one array of records (a KeypointTaskBlock), so
+# a solver reads every task's current parameters in one pass, and an edit made through a
+# task (set_target, set_cost, gain = ...) is what the next solve uses.
+_TARGET, _COST, _GAIN, _LM_DAMPING = slice(0, 3), slice(3, 6), 6, 7
+_RECORD_SIZE = 8
+
 
 def resolve_keypoint(keypoint: int | str) -> int:
-    """Return the MediaPipe index of a keypoint given by index or name."""
+    """Return the MediaPipe index of a keypoint given by index or name.
+
+    Example:
+        >>> resolve_keypoint("index_tip"), resolve_keypoint(8)
+        (8, 8)
+    """
     if isinstance(keypoint, str):
         if keypoint not in KEYPOINT_INDEX:
             raise UnknownKeypoint(keypoint, KEYPOINT_NAMES)
@@ -26,6 +46,29 @@ def resolve_keypoint(keypoint: int | str) -> int:
         if 0 <= int(keypoint) < NUM_KEYPOINTS:
             return int(keypoint)
     raise UnknownKeypoint(keypoint, KEYPOINT_NAMES)
+
+
+def dofs_below(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """A (nv,) mask of the dofs whose joint sits on a body strictly below ``body``.
+
+    These are the joints that move a point of a descendant body relative to ``body``: a
+    joint of ``body`` itself or above it moves both together.
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_ur10")
+        >>> mask = dofs_below(robot.model, robot.hand_body_id)
+        >>> int(mask.sum()), bool(mask[robot.arm_dofs].any())
+        (22, False)
+    """
+    mask = np.zeros(model.nv)
+    for dof in range(model.nv):
+        owner = int(model.dof_bodyid[dof])
+        while owner not in (body, 0):
+            owner = int(model.body_parentid[owner])
+        if owner == body and int(model.dof_bodyid[dof]) != body:
+            mask[dof] = 1.0
+    return mask
 
 
 class KeypointPositionTask(Task):
@@ -41,19 +84,18 @@ class KeypointPositionTask(Task):
 
         p_h(q) = R_h^T (p(q) - o_h), \qquad e(q) = p_h(q) - p^*_h \quad [\mathrm{m}]
 
-    Its Jacobian, with :math:`\omega_h = J_{\omega,h} \dot q` the palm's angular velocity
-    in the world, is
+    and its Jacobian is
 
     .. math::
 
-        J(q) = \frac{\partial p_h}{\partial q}
-             = R_h^T \left( J_p(q) - J_{o,h}(q) + [p - o_h]_\times J_{\omega,h}(q) \right)
-             = R_h^T \left( J_{p@b}(q) - J_{p@h}(q) \right) \quad [\mathrm{m}/\mathrm{rad}]
+        J(q) = \frac{\partial p_h}{\partial q} = R_h^T J_{p@b}(q)\, M_h
+        \quad [\mathrm{m}/\mathrm{rad}]
 
-    where :math:`J_{p@b}` and :math:`J_{p@h}` are MuJoCo's translational Jacobians
-    (``mj_jac``) of the same world point taken as fixed in body :math:`b` and in the palm
-    :math:`h`. Every joint above the palm (wrist, arm) moves both alike, so its column
-    is zero: the hand-frame error is independent of the arm.
+    where :math:`J_{p@b}` is MuJoCo's translational Jacobian (``mj_jac``) of the point
+    fixed in body :math:`b`, and :math:`M_h` keeps the columns of the joints strictly below
+    the palm (:func:`dofs_below`): every joint of the palm or above it (wrist, arm) moves
+    the point and the hand frame alike, so its column is zero, and a joint below the palm
+    does not move the hand frame. The hand-frame error is independent of the arm.
 
     With ``frame="world"``: :math:`e(q) = p(q) - p^*` and :math:`J(q) = J_{p@b}(q)`.
 
@@ -61,6 +103,10 @@ class KeypointPositionTask(Task):
     logarithm (mink's ``FrameTask`` with ``orientation_cost=0``), so the cost is exactly
     the squared distance to the target. The task follows mink's sign convention: the
     QP asks for :math:`J \Delta q = -\alpha e`.
+
+    The solvers of :mod:`qpretarget.solvers` compute the rows of every keypoint task in a
+    list at once (:class:`KeypointRowWriter`); :meth:`compute_error` and
+    :meth:`compute_jacobian` are that same computation for one task.
 
     Attributes:
         robot: The robot model whose keypoint map defines the point.
@@ -105,58 +151,112 @@ class KeypointPositionTask(Task):
             lm_damping: Unitless Levenberg-Marquardt damping (mink's meaning).
             frame: ``"hand"`` (target in the palm frame) or ``"world"``.
         """
-        super().__init__(cost=np.zeros(self.k), gain=gain, lm_damping=lm_damping)
         if frame not in FRAMES:
             raise UnknownTaskFrame(frame, FRAMES)
+        self._record = np.full(_RECORD_SIZE, np.nan)
+        self._block: KeypointTaskBlock | None = None
+        super().__init__(cost=cost, gain=gain, lm_damping=lm_damping)
         self.robot = robot
         self.keypoint = resolve_keypoint(keypoint)
         self.keypoint_name = KEYPOINT_NAMES[self.keypoint]
-        self.frame = frame
+        self._frame = frame
         self.body_id = int(robot.keypoint_body_ids[self.keypoint])
         self.offset = np.array(robot.keypoint_offsets[self.keypoint], dtype=float)
+        self.offset.setflags(write=False)
         self.hand_body_id = int(robot.hand_body_id)
-        self._target: np.ndarray | None = None
-        self.set_cost(cost)
-        nv = robot.model.nv
-        self._jac_point = np.zeros((3, nv))
-        self._jac_hand = np.zeros((3, nv))
+        self._writers: dict[int, KeypointRowWriter] = {}
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(keypoint={self.keypoint_name!r}, "
                 f"frame={self.frame!r}, cost={self.cost.tolist()}, gain={self.gain})")
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        # A copy owns its parameters; solvers bind it again when they use it.
+        state["_record"] = self._record.copy()
+        state["_block"] = None
+        state["_writers"] = {}
+        return state
+
+    @property
+    def frame(self) -> str:
+        """``"hand"`` or ``"world"``, fixed at construction."""
+        return self._frame
+
+    # --- parameters, stored in the task's record ------------------------------------------
+    def _changed(self) -> None:
+        # Solvers cache what they derive from costs and gains; tell them to derive it again.
+        if self._block is not None:
+            self._block.version += 1
+
+    @property
+    def cost(self) -> np.ndarray:
+        """Weight per coordinate (3,), [cost]/[m] (read-only: use ``set_cost`` or assign)."""
+        view = self._record[_COST]
+        view.flags.writeable = False
+        return view
+
+    @cost.setter
+    def cost(self, value: npt.ArrayLike) -> None:
+        self.set_cost(value)
+
     def set_cost(self, cost: npt.ArrayLike) -> None:
         """Set the weight, a scalar or one per coordinate, [cost]/[m]."""
-        self.cost[:] = cost_vector(cost, self.k, self.__class__.__name__)
+        self._record[_COST] = cost_vector(cost, self.k, self.__class__.__name__)
+        self._changed()
+
+    @property
+    def gain(self) -> float:
+        """Task gain in [0, 1]: the fraction of the error one step removes."""
+        return float(self._record[_GAIN])
+
+    @gain.setter
+    def gain(self, value: float) -> None:
+        self._record[_GAIN] = gain_value(value, self.__class__.__name__)
+        self._changed()
+
+    @property
+    def lm_damping(self) -> float:
+        """Unitless Levenberg-Marquardt damping (mink's meaning), >= 0."""
+        return float(self._record[_LM_DAMPING])
+
+    @lm_damping.setter
+    def lm_damping(self, value: float) -> None:
+        self._record[_LM_DAMPING] = lm_damping_value(value, self.__class__.__name__)
+        self._changed()
 
     @property
     def target(self) -> np.ndarray:
         """The target position (3,) [m], in the task frame; raises if unset."""
-        if self._target is None:
+        target = self._record[_TARGET]
+        if np.isnan(target[0]):
             raise TargetNotSet(self.__class__.__name__)
-        return self._target.copy()
+        return target.copy()
 
     def set_target(self, position: npt.ArrayLike) -> None:
         """Set the target position (3,) [m], in the task frame (hand or world)."""
-        self._target = point_target(position, self.__class__.__name__)
+        self._record[_TARGET] = point_target(position, self.__class__.__name__)
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
         """Set the target to where the keypoint is at ``configuration``."""
         self.set_target(self.position(configuration))
 
+    # --- kinematics ----------------------------------------------------------------------
+    def _writer(self, configuration: Configuration) -> KeypointRowWriter:
+        """A row writer of this task alone on ``configuration``'s data (made once)."""
+        writer = self._writers.get(id(configuration.data))
+        if writer is None or writer.data is not configuration.data:
+            writer = KeypointRowWriter([self], configuration, bind=False)
+            self._writers = {id(configuration.data): writer}
+        return writer
+
     def world_position(self, configuration: Configuration) -> np.ndarray:
         """World position (3,) [m] of the keypoint at ``configuration``."""
-        data = configuration.data
-        return data.xpos[self.body_id] + data.xmat[self.body_id].reshape(3, 3) @ self.offset
+        return self._writer(configuration).world_points()[0].copy()
 
     def position(self, configuration: Configuration) -> np.ndarray:
         """Position (3,) [m] of the keypoint in the task frame at ``configuration``."""
-        point = self.world_position(configuration)
-        if self.frame == "world":
-            return point
-        data = configuration.data
-        return data.xmat[self.hand_body_id].reshape(3, 3).T @ (
-            point - data.xpos[self.hand_body_id])
+        return self._writer(configuration).frame_points()[0].copy()
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         r"""Compute the position error :math:`e(q) = p(q) - p^*` in the task frame [m].
@@ -167,9 +267,7 @@ class KeypointPositionTask(Task):
         Returns:
             Error vector of shape (3,).
         """
-        if self._target is None:
-            raise TargetNotSet(self.__class__.__name__)
-        return self.position(configuration) - self._target
+        return self.position(configuration) - self.target
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         r"""Compute :math:`J(q) = \partial e / \partial q` of shape (3, nv) [m]/[rad].
@@ -180,18 +278,306 @@ class KeypointPositionTask(Task):
         Returns:
             Task Jacobian of shape (3, nv).
         """
-        if self._target is None:
+        if np.isnan(self._record[0]):
             raise TargetNotSet(self.__class__.__name__)
+        writer = self._writer(configuration)
+        writer.world_points()
+        return writer.frame_jacobians()[0].copy()
+
+    @classmethod
+    def set_targets(cls, tasks: Sequence[KeypointPositionTask], points: np.ndarray) -> None:
+        """Set the targets of ``tasks`` from ``points`` (len(tasks), 3) [m] at once.
+
+        The points are taken as they are (a controller that checked them calls this in its
+        hot path); use :meth:`set_target` to have one checked.
+
+        Example:
+            >>> from qpretarget.models import load_model
+            >>> robot = load_model("shadow_hand")
+            >>> tasks = [KeypointPositionTask(robot, k) for k in (4, 8)]
+            >>> KeypointPositionTask.set_targets(tasks, np.ones((2, 3)))
+            >>> tasks[1].target.tolist()
+            [1.0, 1.0, 1.0]
+        """
+        if len(points) != len(tasks):
+            raise InvalidParameter(f"{len(tasks)} tasks take {len(tasks)} points, got "
+                                   f"{len(points)}.")
+        start, count = 0, len(tasks)
+        while start < count:
+            # A run of tasks that is a whole block, in its order, takes one assignment.
+            block = tasks[start]._block
+            if block is not None and block.intact():
+                stop = start + len(block.tasks)
+                if tuple(tasks[start:stop]) == block.tasks:
+                    block.records[:, _TARGET] = points[start:stop]
+                    start = stop
+                    continue
+            tasks[start]._record[_TARGET] = points[start]
+            start += 1
+
+
+class KeypointTaskBlock:
+    """One array of parameter records shared by a run of keypoint tasks.
+
+    Each task's ``cost``, ``gain``, ``lm_damping`` and target are a row of
+    :attr:`records`, so reading all of them is one array access. A task belongs to one
+    block at a time; binding it to another moves its record there, and the first block
+    binds its tasks again the next time it is used (:meth:`intact`).
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> tasks = [KeypointPositionTask(robot, k, cost=c) for k, c in ((4, 1.0), (8, 2.0))]
+        >>> block = KeypointTaskBlock.of(tasks)
+        >>> tasks[1].set_cost(3.0)
+        >>> block.records[1, 3:6].tolist()
+        [3.0, 3.0, 3.0]
+    """
+
+    #: Counts every binding of any block, so a block knows at a glance whether its tasks
+    #: may have been taken by another one since it last looked.
+    bindings: int = 0
+
+    def __init__(self, tasks: Sequence[KeypointPositionTask]):
+        self.tasks = tuple(tasks)
+        self.records = np.empty((len(self.tasks), _RECORD_SIZE))
+        self._bind()
+
+    def _bind(self) -> None:
+        for row, task in enumerate(self.tasks):
+            self.records[row] = task._record
+            task._record = self.records[row]
+            task._block = self
+        KeypointTaskBlock.bindings += 1
+        self._seen = KeypointTaskBlock.bindings
+        #: Counts edits of the tasks' costs, gains and dampings (and bindings), so that a
+        #: solver re-derives what it caches from them only when one changed.
+        self.version = getattr(self, "version", 0) + 1
+
+    @classmethod
+    def of(cls, tasks: Sequence[KeypointPositionTask]) -> KeypointTaskBlock:
+        """The block that holds exactly ``tasks`` in this order (a new one if none does)."""
+        tasks = tuple(tasks)
+        block = tasks[0]._block if tasks else None
+        if block is not None and block.tasks == tasks and block.intact():
+            return block
+        return cls(tasks)
+
+    def intact(self) -> bool:
+        """Bind the tasks again if another block took any of them; always True after."""
+        if self._seen != KeypointTaskBlock.bindings:
+            if any(task._block is not self for task in self.tasks):
+                self._bind()
+            self._seen = KeypointTaskBlock.bindings
+        return True
+
+    def __getstate__(self) -> dict:
+        raise TypeError("A KeypointTaskBlock is rebuilt by the solver that uses it; copy "
+                        "the tasks or the solver instead.")
+
+
+class KeypointRowWriter:
+    r"""Weighted rows of a run of keypoint tasks, computed together into a solver's buffers.
+
+    For tasks :math:`i` with cost :math:`w_i`, gain :math:`\alpha_i`, error :math:`e_i` and
+    Jacobian :math:`J_i` (see :class:`KeypointPositionTask`) it writes mink's weighted
+    residual: rows :math:`W_i J_i`, errors :math:`-\alpha_i W_i e_i`, and returns
+    :math:`\sum_i \mu_i \|\alpha_i W_i e_i\|^2` (the Levenberg-Marquardt term). Every
+    parameter is read from the tasks at each call.
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+        >>> tasks = [KeypointPositionTask(robot, k) for k in (4, 8)]
+        >>> for task in tasks:
+        ...     task.set_target(task.position(configuration) + 0.01)
+        >>> writer = KeypointRowWriter(tasks, configuration)
+        >>> rows, errors = np.zeros((6, robot.model.nv)), np.zeros(6)
+        >>> writer.write(rows, errors)
+        0.0
+        >>> errors.round(3).tolist()
+        [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
+    """
+
+    def __init__(self, tasks: Sequence[KeypointPositionTask], configuration: Configuration,
+                 bind: bool = True):
+        tasks = list(tasks)
+        first = tasks[0]
+        if any(task.frame != first.frame or task.robot.model is not first.robot.model
+               for task in tasks):
+            raise InvalidParameter("A KeypointRowWriter takes tasks of one robot and frame.")
         model, data = configuration.model, configuration.data
-        point = self.world_position(configuration)
-        mujoco.mj_jac(model, data, self._jac_point, None, point, self.body_id)
-        if self.frame == "world":
-            return self._jac_point.copy()
-        # The same world point, taken as fixed in the palm: its motion is the part of the
-        # keypoint's motion that the hand frame shares, and cancels in p_h.
-        mujoco.mj_jac(model, data, self._jac_hand, None, point, self.hand_body_id)
-        rotation = data.xmat[self.hand_body_id].reshape(3, 3)
-        return rotation.T @ (self._jac_point - self._jac_hand)
+        if model.nv != first.robot.model.nv:
+            raise InvalidParameter(
+                f"{type(first).__name__} is for {first.robot.name} ({first.robot.model.nv} "
+                f"dofs); the configuration's model has {model.nv}.")
+        self.tasks = tasks
+        self.block = KeypointTaskBlock.of(tasks) if bind else None
+        self.model, self.data = model, data
+        self.rows = 3 * len(tasks)
+        count, nv = len(tasks), model.nv
+        bodies = np.array([task.body_id for task in tasks])
+        self._hand = first.hand_body_id if first.frame == "hand" else None
+        self._offsets = np.ascontiguousarray(np.array([t.offset for t in tasks])[:, :, None])
+        coordinates = np.arange(3)
+        self._xpos_index = (bodies[:, None] * 3 + coordinates).ravel()
+        self._xmat_index = (bodies[:, None] * 9 + np.arange(9)).ravel()
+        self._xpos, self._xmat = data.xpos.reshape(-1), data.xmat.reshape(-1)
+        self._points = np.zeros((count, 3))
+        self._frame_points = np.zeros((count, 3))
+        self._jac_world = np.zeros((count, 3, nv))
+        self._jac_frame = np.zeros((count, 3, nv)) if self._hand is not None else self._jac_world
+        # Views made once: the loop then only calls MuJoCo.
+        self._jacobian_arguments = [(self._jac_world[i], self._points[i], int(body))
+                                    for i, body in enumerate(bodies)]
+        self._mask = dofs_below(model, self._hand) if self._hand is not None else None
+        self._row_weights = np.zeros((count, 3, nv))
+        self._error_scale = np.zeros((count, 3))
+        self._lm_rows = np.zeros(self.rows)
+        self._uses_lm = False
+        self._isotropic = False
+        self._version = -1
+        self._errors = np.zeros((count, 3))
+        self._squared = np.zeros(self.rows)
+        self._rows_seen: np.ndarray | None = None
+        self._errors_seen: np.ndarray | None = None
+
+    def _records(self) -> np.ndarray:
+        if self.block is not None and self.block.intact():
+            return self.block.records
+        return np.array([task._record for task in self.tasks])
+
+    def world_points(self) -> np.ndarray:
+        """World positions (P, 3) [m] of the points at the data's kinematics (a buffer)."""
+        points = self._points
+        np.matmul(self._xmat.take(self._xmat_index).reshape(-1, 3, 3), self._offsets,
+                  out=points[:, :, None])
+        points += self._xpos.take(self._xpos_index).reshape(-1, 3)
+        return points
+
+    def frame_points(self) -> np.ndarray:
+        """Positions (P, 3) [m] of the points in the tasks' frame (a buffer)."""
+        points = self.world_points()
+        if self._hand is None:
+            return points
+        data = self.data
+        # R^T (p - o) for each row p: (p - o) R.
+        np.subtract(points, data.xpos[self._hand], out=self._frame_points)
+        return np.matmul(self._frame_points, data.xmat[self._hand].reshape(3, 3),
+                         out=self._frame_points)
+
+    def frame_jacobians(self) -> np.ndarray:
+        """Jacobians (P, 3, nv) [m/rad] of the points in the tasks' frame (a buffer).
+
+        Call after :meth:`world_points` (the Jacobians are taken at those points).
+        """
+        model, data = self.model, self.data
+        for jacobian, point, body in self._jacobian_arguments:
+            mujoco.mj_jac(model, data, jacobian, None, point, body)
+        if self._hand is None:
+            return self._jac_world
+        np.matmul(data.xmat[self._hand].reshape(3, 3).T, self._jac_world, out=self._jac_frame)
+        self._jac_frame *= self._mask
+        return self._jac_frame
+
+    def _checked_records(self) -> np.ndarray:
+        records = self._records()
+        if np.isnan(float(records[:, _TARGET].sum())):
+            for task in self.tasks:
+                task.target  # noqa: B018 - raises TargetNotSet for the task without one
+        return records
+
+    def errors_and_jacobians(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Errors :math:`e_i` (P, 3) [m], Jacobians (P, 3, nv) and costs (P, 3) of the tasks.
+
+        The unweighted pieces, for a controller that forms its own law from them (the CLIK
+        baseline); the arrays are buffers, overwritten by the next call.
+        """
+        records = self._checked_records()
+        points = self.frame_points()
+        errors = np.subtract(points, records[:, _TARGET], out=self._errors)
+        return errors, self.frame_jacobians(), records[:, _COST]
+
+    def _derive(self, records: np.ndarray) -> None:
+        """Cache what the rows take from the costs, gains and dampings (they changed)."""
+        costs = records[:, _COST]
+        self._isotropic = bool(np.all(costs == costs[:, :1]))
+        weights = costs[:, :, None] * (self._mask if self._mask is not None else 1.0)
+        self._row_weights[:] = weights
+        np.multiply(costs, records[:, _GAIN:_GAIN + 1], out=self._error_scale)
+        self._lm_rows[:] = np.repeat(records[:, _LM_DAMPING], 3)
+        self._uses_lm = bool(self._lm_rows.any())
+        if self.block is not None:
+            self._version = self.block.version
+
+    def _shaped(self, rows: np.ndarray, errors: np.ndarray) -> None:
+        """Views (P, 3, nv) and (P, 3) of the caller's buffers, made once per buffer."""
+        rows3, weighted = rows.reshape(-1, 3, rows.shape[1]), errors.reshape(-1, 3)
+        if not (np.shares_memory(rows3, rows) and np.shares_memory(weighted, errors)):
+            raise InvalidParameter("KeypointRowWriter.write needs buffers it can view in "
+                                   "blocks of three rows.")
+        self._rows_seen, self._errors_seen = rows, errors
+        self._rows3, self._weighted = rows3, weighted
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        """Write the weighted rows (3P, nv) and errors (3P,); return the LM term.
+
+        With an isotropic cost per task (one weight for x, y and z, the usual case) a
+        hand-frame task's three rows are written in world axes: :math:`w J_{p@b} M_h` and
+        :math:`\alpha w (o_h + R_h p^*_h - p)`, the task's rows and error rotated by
+        :math:`R_h`. That changes neither :math:`H = R^T R`, :math:`c = -R^T r`, the error
+        norm nor the row space, and saves rotating the Jacobians.
+        """
+        # Inlined kinematics: this runs at every solve of a 1 kHz loop, where each Python
+        # call counts.
+        block = self.block
+        if block is None:
+            records = self._records()
+            self._derive(records)
+        else:
+            if block._seen != KeypointTaskBlock.bindings:
+                block.intact()
+            records = block.records
+            if block.version != self._version:
+                self._derive(records)
+        targets = records[:, _TARGET]
+        if np.isnan(float(targets.sum())):
+            self._checked_records()
+        model, data, points = self.model, self.data, self._points
+        np.matmul(self._xmat.take(self._xmat_index).reshape(-1, 3, 3), self._offsets,
+                  out=points[:, :, None])
+        points += self._xpos.take(self._xpos_index).reshape(-1, 3)
+        for jacobian, point, body in self._jacobian_arguments:
+            mujoco.mj_jac(model, data, jacobian, None, point, body)
+        if rows is not self._rows_seen or errors is not self._errors_seen:
+            self._shaped(rows, errors)
+        rows3, weighted = self._rows3, self._weighted
+        if self._hand is None:
+            np.multiply(self._jac_world, self._row_weights, out=rows3)
+            np.subtract(targets, points, out=weighted)
+            weighted *= self._error_scale
+        elif self._isotropic:
+            rotation = data.xmat[self._hand].reshape(3, 3)
+            np.multiply(self._jac_world, self._row_weights, out=rows3)
+            np.matmul(targets, rotation.T, out=weighted)
+            weighted += data.xpos[self._hand]
+            weighted -= points
+            weighted *= self._error_scale
+        else:
+            rotation = data.xmat[self._hand].reshape(3, 3)
+            # t - R^T (p - o) for each row p: t - (p - o) R.
+            np.subtract(points, data.xpos[self._hand], out=self._frame_points)
+            np.matmul(self._frame_points, rotation, out=weighted)
+            np.subtract(targets, weighted, out=weighted)
+            np.matmul(rotation.T, self._jac_world, out=rows3)
+            rows3 *= self._row_weights
+            weighted *= self._error_scale
+        if not self._uses_lm:
+            return 0.0
+        squared = np.multiply(errors, errors, out=self._squared)
+        return float(squared.dot(self._lm_rows))
 
 
 class FingerPointTask(KeypointPositionTask):

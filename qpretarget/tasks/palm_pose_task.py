@@ -183,6 +183,20 @@ class PalmPoseTask(Task):
         rotation = configuration.data.xmat[self.body_id].reshape(3, 3)
         return rotation_log(rotation @ self._rotation.T)
 
+    def _error_and_jacobian(self, configuration: Configuration, error: np.ndarray,
+                            jacobian: np.ndarray | None) -> None:
+        """Write :math:`e` (6,) and, unless None, :math:`J` (6, nv): the task's one formula."""
+        if self._position is None:
+            raise TargetNotSet(self.__class__.__name__)
+        data = configuration.data
+        np.subtract(data.xpos[self.body_id], self._position, out=error[:3])
+        error[3:] = self._rotation_error(configuration)
+        if jacobian is not None:
+            mujoco.mj_jacBody(configuration.model, data, self._jacp, self._jacr,
+                              self.body_id)
+            jacobian[:3] = self._jacp
+            np.matmul(left_jacobian_inverse(error[3:]), self._jacr, out=jacobian[3:])
+
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         r"""Compute :math:`e(q) = [p - p^*;\ \log(R R^{*T})^\vee]` of shape (6,).
 
@@ -192,11 +206,8 @@ class PalmPoseTask(Task):
         Returns:
             Error vector [m; rad].
         """
-        if self._position is None:
-            raise TargetNotSet(self.__class__.__name__)
         error = np.empty(self.k)
-        error[:3] = configuration.data.xpos[self.body_id] - self._position
-        error[3:] = self._rotation_error(configuration)
+        self._error_and_jacobian(configuration, error, None)
         return error
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
@@ -208,37 +219,24 @@ class PalmPoseTask(Task):
         Returns:
             Task Jacobian [m/rad; rad/rad].
         """
-        if self._position is None:
-            raise TargetNotSet(self.__class__.__name__)
-        mujoco.mj_jacBody(configuration.model, configuration.data, self._jacp, self._jacr,
-                          self.body_id)
         jacobian = np.empty((self.k, configuration.model.nv))
-        jacobian[:3] = self._jacp
-        jacobian[3:] = left_jacobian_inverse(self._rotation_error(configuration)) @ self._jacr
+        self._error_and_jacobian(configuration, np.empty(self.k), jacobian)
         return jacobian
 
-    def weighted_residual_into(self, configuration: Configuration, rows: np.ndarray,
-                               errors: np.ndarray) -> float:
+    def qp_rows_into(self, configuration: Configuration, rows: np.ndarray,
+                     errors: np.ndarray) -> float:
         r"""Write the cost-weighted Jacobian and error into ``rows`` (6, nv), ``errors`` (6,).
 
         The same numbers as mink's ``compute_qp_residual`` (:math:`W J`,
         :math:`-\alpha W e`, and the Levenberg-Marquardt term it returns), computed into
-        the caller's buffers in one pass: a controller's hot path calls it every step.
+        the caller's buffers: the solvers of :mod:`qpretarget.solvers` call it every step.
 
         Returns:
             The Levenberg-Marquardt term ``lm_damping * |W e|^2``.
         """
-        if self._position is None:
-            raise TargetNotSet(self.__class__.__name__)
-        data = configuration.data
-        mujoco.mj_jacBody(configuration.model, data, self._jacp, self._jacr, self.body_id)
-        phi = self._rotation_error(configuration)
+        self._error_and_jacobian(configuration, errors, rows)
         cost = self.cost
-        np.multiply(self._jacp, cost[:3, None], out=rows[:3])
-        np.matmul(left_jacobian_inverse(phi), self._jacr, out=rows[3:])
-        rows[3:] *= cost[3:, None]
-        np.subtract(data.xpos[self.body_id], self._position, out=errors[:3])
-        errors[3:] = phi
+        rows *= cost[:, None]
         errors *= cost
         errors *= -self.gain
         return self.lm_damping * float(errors @ errors)
@@ -248,5 +246,5 @@ class PalmPoseTask(Task):
         """The weighted residual mink fuses into its QP (fresh arrays)."""
         rows = np.empty((self.k, configuration.model.nv))
         errors = np.empty(self.k)
-        lm_term = self.weighted_residual_into(configuration, rows, errors)
+        lm_term = self.qp_rows_into(configuration, rows, errors)
         return rows, errors, lm_term

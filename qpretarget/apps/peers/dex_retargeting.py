@@ -32,7 +32,7 @@ Decisions, each measured or read from dex-retargeting's source:
   midpoints), as our controllers do.
 
 Example:
-    >>> from qpretarget.peers.dex_retargeting import DEX_RETARGETING_METHODS
+    >>> from qpretarget.apps.peers.dex_retargeting import DEX_RETARGETING_METHODS
     >>> "position" in DEX_RETARGETING_METHODS
     True
 """
@@ -49,13 +49,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..bench import find_shared, versions
-from ..exceptions import InvalidParameter, PeerAssetsNotFound, PeerNotInstalled
-from ..keypoints import NUM_KEYPOINTS, TIP_AND_DIP_POINTS, TIP_POINTS
-from ..metrics import joint_limit_violations, joint_smoothness
+from ...exceptions import InvalidParameter, PeerAssetsNotFound, PeerNotInstalled
+from ...keypoints import NUM_KEYPOINTS, TIP_AND_DIP_POINTS, TIP_POINTS
+from ...metrics import joint_limit_violations, joint_smoothness
+from ..bench import versions
+from ..shared import find_shared
 
 if TYPE_CHECKING:
-    from ..models import RobotModel
+    from ...models import RobotModel
 
 #: The dex-retargeting methods this adapter runs, by the name of their ``retargeting.type``.
 DEX_RETARGETING_METHODS: tuple[str, ...] = ("position", "vector")
@@ -128,7 +129,7 @@ def dex_urdf_dir(urdf_dir: str | Path | None = None) -> Path:
 
     Args:
         urdf_dir: A folder to use; None to look in the shared folder
-            (:func:`qpretarget.bench.find_shared`: ``$QPRETARGET_SHARED``, ``../shared``,
+            (:func:`qpretarget.apps.shared.find_shared`: ``$QPRETARGET_SHARED``, ``../shared``,
             ``shared``) under ``peers/dex_urdf/robots/hands``.
 
     Raises:
@@ -455,7 +456,7 @@ def record_hand_points(robot: RobotModel, keypoints: np.ndarray, alpha: float = 
         >>> record_hand_points(robot, frames).shape
         (2, 21, 3)
     """
-    from ..preprocess import Preprocessor
+    from ...preprocess import Preprocessor
 
     pre = Preprocessor(robot, alpha=alpha)
     targets = [pre.process(frame) for frame in keypoints]
@@ -491,16 +492,16 @@ def format_runs(runs: Sequence[PeerRun]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run dex-retargeting on real landmarks with our targets and print a table.
 
-    ``python -m qpretarget.peers.dex_retargeting <menagerie right_hand.xml> <landmarks.npz>``
+    ``python -m qpretarget.apps.peers.dex_retargeting <menagerie right_hand.xml> <landmarks.npz>``
 
     Example:
         >>> main(["right_hand.xml", "landmarks.npz", "--frames", "50"])  # doctest: +SKIP
         0
     """
-    from ..io import read_keypoints
-    from ..models import load_model
+    from ...io import read_keypoints
+    from ...models import load_model
 
-    parser = argparse.ArgumentParser(prog="python -m qpretarget.peers.dex_retargeting",
+    parser = argparse.ArgumentParser(prog="python -m qpretarget.apps.peers.dex_retargeting",
                                      description=main.__doc__.splitlines()[0])
     parser.add_argument("model", help="MJCF of the robot (the Menagerie Shadow Hand)")
     parser.add_argument("landmarks", help="keypoint file (e.g. the real landmarks .npz)")

@@ -1,7 +1,7 @@
 """Peer retargeting libraries, run on the same target stream as our controllers and measured.
 
 Example:
-    >>> from qpretarget.peers import DEX_RETARGETING_METHODS
+    >>> from qpretarget.apps.peers import DEX_RETARGETING_METHODS
     >>> DEX_RETARGETING_METHODS
     ('position', 'vector')
 """
@@ -20,7 +20,7 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    # Lazy (PEP 562), so that `python -m qpretarget.peers.dex_retargeting` does not find
+    # Lazy (PEP 562), so that `python -m qpretarget.apps.peers.dex_retargeting` does not find
     # its own module imported already by the package (runpy warns about that).
     if name in __all__:
         from . import dex_retargeting

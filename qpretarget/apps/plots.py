@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import ERROR_SAMPLE_RATE, per_finger_errors, point_errors, sample_indices
-from .results import RetargetResult
+from ..metrics import ERROR_SAMPLE_RATE, per_finger_errors, point_errors, sample_indices
+from ..results import RetargetResult
 
 
 def plot_finger_errors(result: RetargetResult, path: str | Path, title: str | None = None) -> Path:

@@ -45,14 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from .exceptions import InputFileNotFound, InvalidParameter
-from .keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_POINTS
-from .metrics import summarize
-from .models import RobotModel, load_model
-from .preprocess import Preprocessor
-from .results import RetargetResult
-from .retarget import Retargeter
-from .synth import (
+from ..exceptions import InputFileNotFound, InvalidParameter
+from ..keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_POINTS
+from ..metrics import summarize
+from ..models import RobotModel, load_model
+from ..preprocess import Preprocessor
+from ..results import RetargetResult
+from ..retarget import Retargeter
+from ..synth import (
     Trajectory,
     fast_trajectory,
     sample_hpe,
@@ -413,8 +413,9 @@ def one_euro_params(rate: float, alpha: float = 0.2) -> dict[str, float]:
         raise InvalidParameter(f"The HPE rate must be a positive number of Hz, got {rate}.")
     if not 0.0 < alpha < 1.0:
         raise InvalidParameter(
-            f"The 1-euro settings follow eq. 2's alpha, which must be in (0, 1) here (1 means "
-            f"no filtering, which no rest cutoff matches), got {alpha}.")
+            "The 1-euro settings follow eq. 2's alpha, so {option} must be in (0, 1) here (1 "
+            f"means no filtering, which no rest cutoff matches), got {alpha}.",
+            parameter="alpha")
     period = 1.0 / rate
     matched = alpha / ((1.0 - alpha) * 2.0 * math.pi * period)
     return {"min_cutoff": ONE_EURO_REST_FRACTION * matched, "beta": ONE_EURO_BETA,
@@ -535,7 +536,7 @@ def real_tables(robot: RobotModel, config: EvalConfig,
     the Table I methods. Table II: every Table II method at alpha 0.2 and the first HPE
     rate of the Table I grid.
     """
-    from .io import read_keypoints
+    from ..io import read_keypoints
 
     sequence = read_keypoints(config.landmarks)
     native = float(1.0 / np.median(np.diff(sequence.t)))

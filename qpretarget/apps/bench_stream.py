@@ -39,7 +39,7 @@ slow drifts of the machine hit every row alike; the first :data:`BLOCK_COLD_FRAM
 each block is not timed, as it measures the switch between rows (cold caches). Times are
 those of whatever the machine is doing: read the ratios more than the microseconds.
 
-Peers (dex-retargeting, from ``qpretarget.peers`` when installed) run after our rows on the
+Peers (dex-retargeting, from ``qpretarget.apps.peers`` when installed) run after our rows on the
 same ``hand_points``, timed by their own loop, and are converted to the same columns.
 
 Example:
@@ -61,28 +61,29 @@ from typing import Any
 
 import numpy as np
 
+from ..control import CONTROLLERS, QPController, make_controller
+from ..control.base import Controller
+from ..exceptions import InvalidParameter, PeerAssetsNotFound, SolverNotInstalled, UnknownController
+from ..keypoints import FINGER_POINT_INDICES
+from ..metrics import joint_limit_violations, joint_smoothness
+from ..models import RobotModel, load_model
+from ..preprocess import Preprocessor
+from ..solvers import installed_solvers
+from ..targets import Targets
 from .bench import (
     BENCH_SOLVERS,
     TEN_POINTS,
     TIPS,
     block_schedule,
     cpu_name,
-    find_shared,
     markdown_table,
     timed_step,
     versions,
     write_json,
 )
-from .control import CONTROLLERS, make_controller
-from .control.base import Controller
-from .control.qp import QPController
-from .control.solvers import installed_solvers
-from .exceptions import InvalidParameter, PeerAssetsNotFound, SolverNotInstalled, UnknownController
-from .keypoints import FINGER_POINT_INDICES
-from .metrics import joint_limit_violations, joint_smoothness
-from .models import RobotModel, load_model
-from .preprocess import Preprocessor
-from .targets import Targets
+from .bench_defaults import DEFAULT_ITERATIONS
+from .bench_defaults import QUICK_FRAMES as QUICK_FRAMES  # re-exported (bench_stream API)
+from .shared import LANDMARKS, MENAGERIE_HAND, find_shared
 
 #: Shift of the shifted geometric mean of the frame times [µs].
 SGM_SHIFT_US = 10.0
@@ -90,12 +91,8 @@ SGM_SHIFT_US = 10.0
 BLOCK_FRAMES = 20
 #: Untimed frames at the start of each block (they measure the switch between rows).
 BLOCK_COLD_FRAMES = 1
-#: Control steps per HPE frame by default.
-DEFAULT_ITERATIONS = 5
 #: Low-pass factor of the pre-processing (the paper's eq. 2).
 DEFAULT_ALPHA = 0.2
-#: Frames of ``--quick``.
-QUICK_FRAMES = 75
 #: The baseline controller; its solver is ``daqp`` when installed.
 BASELINE_CONTROLLER = "mink-ik"
 #: Rate and length of the synthetic fallback stream.
@@ -106,8 +103,6 @@ SYNTHETIC_NOISE = 0.001
 NO_SOLVER = "-"
 #: How to install the peers.
 PEERS_INSTALL = 'pip install "qpretarget[peers]"'
-LANDMARKS = "data/human_hand_video_landmarks.npz"
-MENAGERIE_HAND = "models/shadow_hand/right_hand.xml"
 FINGER_POINTS = list(FINGER_POINT_INDICES)
 
 
@@ -226,7 +221,7 @@ def synthetic_stream(model: str = "shadow_hand", frames: int | None = None,
         >>> len(stream), stream.hand_points.shape, stream.synthetic
         (5, (5, 21, 3), True)
     """
-    from .synth import sample_hpe, slow_trajectory
+    from ..synth import sample_hpe, slow_trajectory
 
     _check_frames(frames)
     robot = load_model(model)
@@ -251,14 +246,14 @@ def record_stream(model: str | None = None, frames: int | None = None,
             palm targets are kept, so the arm is driven.
         frames: Keep only the first ``frames`` HPE readings.
         alpha: Low-pass factor of the pre-processing.
-        shared: The shared folder (default: :func:`~qpretarget.bench.find_shared`).
+        shared: The shared folder (default: :func:`~qpretarget.apps.shared.find_shared`).
 
     Example:
         >>> stream = record_stream("shadow_hand", frames=4)
         >>> len(stream), stream.robot.name
         (4, 'shadow_hand')
     """
-    from .io import read_keypoints
+    from ..io import read_keypoints
 
     _check_frames(frames)
     shared = shared or find_shared()
@@ -386,7 +381,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
         stream: The recorded stream (:func:`record_stream`).
         controllers: Registered controller names (default: all). CLIK controllers get one
             row with solver ``"-"``; the others one row per solver.
-        solvers: QP solvers (default: those of :data:`~qpretarget.bench.BENCH_SOLVERS`
+        solvers: QP solvers (default: those of :data:`~qpretarget.apps.bench.BENCH_SOLVERS`
             that are installed).
         iterations: Control steps per HPE frame.
         block: Frames per block of one row (rows run in turn, block by block).
@@ -436,9 +431,9 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
             for k in frames:
                 targets = stream.targets[k]
                 for i in range(iterations):
-                    failed_before = stats.get("failed_solves", 0)
+                    failed_before = stats.failed_solves
                     run.q, run.step_time[k, i] = timed_step(run.controller, run.q, targets, dt)
-                    run.failed_steps += stats.get("failed_solves", 0) != failed_before
+                    run.failed_steps += stats.failed_solves != failed_before
                     run.q_steps[k, i] = run.q
                 run.q_frames[k] = run.q
                 if k - frames.start < BLOCK_COLD_FRAMES:
@@ -468,7 +463,7 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
 def _row(stream: RecordedStream, name: str, solver: str, run: _Run, iterations: int,
          cpu: str, found_versions: dict[str, str]) -> dict[str, Any]:
     stats = run.controller.stats
-    steps = max(int(stats["steps"]), 1)
+    steps = max(int(stats.steps), 1)
     median, p90, p99 = _percentiles_us(run.frame_time, [50, 90, 99])
     step_median, step_p99 = _percentiles_us(run.step_time, [50, 99])
     timed = int(np.isfinite(run.frame_time).sum())
@@ -478,25 +473,24 @@ def _row(stream: RecordedStream, name: str, solver: str, run: _Run, iterations: 
         "sgm_us": shifted_geometric_mean(run.frame_time * 1e6),
         "step_median_us": step_median, "step_p99_us": step_p99,
         # None when nothing reports iterations: CLIK, and mink.solve_ik (qpsolvers does not).
-        "iterations": stats["solver_iterations"] / steps if stats.get("solver_iterations")
-        else None,
+        "iterations": stats.solver_iterations / steps if stats.solver_iterations else None,
         "success_rate": (steps - run.failed_steps) / steps,
         **point_error_columns(stream.robot, run.q_frames, stream.hand_points,
                               run.controller.reached_points(run.q_frames)),
         "point_frame": run.controller.point_frame,
         **_limit_columns(stream.robot, run.q_steps),
         "smoothness": joint_smoothness(run.q_frames, stream.robot.finger_joint_columns),
-        "failed_solves": int(stats.get("failed_solves", 0)),
-        "projected_solves": int(stats.get("projected_solves", 0)),
-        "clamped_steps": int(stats.get("clamped_steps", 0)),
-        "steps": int(stats["steps"]), "steps_per_frame": iterations,
+        "failed_solves": int(stats.failed_solves),
+        "projected_solves": int(stats.projected_solves),
+        "clamped_steps": int(stats.clamped_steps),
+        "steps": int(stats.steps), "steps_per_frame": iterations,
         "frames": len(stream), "timed_frames": timed,
         "cpu": cpu, "versions": found_versions,
     }
 
 
 def load_peer_api() -> tuple[Any | None, str | None]:
-    """The peers' module (``qpretarget.peers.dex_retargeting``), or None and why not.
+    """The peers' module (``qpretarget.apps.peers.dex_retargeting``), or None and why not.
 
     Example:
         >>> api, reason = load_peer_api()

@@ -34,12 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from .control import Controller, make_controller
-from .control.qp import QPController, solve_mink_step
-from .control.solvers import installed_solvers
-from .keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
-from .models import RobotModel, load_model
-from .targets import Targets
+from ..control import Controller, QPController, make_controller
+from ..keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
+from ..models import RobotModel, load_model
+from ..solvers import installed_solvers, solve_ik
+from ..targets import Targets
 
 #: QP solvers the benchmark knows how to compare (others of qpsolvers work too).
 BENCH_SOLVERS = ("daqp", "osqp", "proxqp", "quadprog")
@@ -81,25 +80,6 @@ def versions(extra: Sequence[str] = ()) -> dict[str, str]:
         except metadata.PackageNotFoundError:
             continue
     return found
-
-
-def find_shared(holding: str | Path = "models/shadow_hand/right_hand.xml") -> Path | None:
-    """The read-only ``shared`` folder: $QPRETARGET_SHARED, else ``../shared``, else ``shared``.
-
-    Only a folder with the file ``holding`` in it counts (by default the real Shadow Hand).
-    Relative candidates are relative to the current directory.
-
-    Example:
-        >>> found = find_shared()
-        >>> found is None or (found / "models/shadow_hand/right_hand.xml").is_file()
-        True
-    """
-    import os
-
-    for root in (os.environ.get("QPRETARGET_SHARED"), "../shared", "shared"):
-        if root and (Path(root) / holding).is_file():
-            return Path(root)
-    return None
 
 
 def block_schedule(names: Sequence[str], count: int,
@@ -198,8 +178,13 @@ def _percentiles(samples: np.ndarray) -> tuple[float, float, float]:
 def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
                controllers: Sequence[str] = BENCH_CONTROLLERS, steps: int = 2000,
                warmup: int = 200, dt: float = 0.01, check_every: int = 50,
-               seed: int = 0, block: int = 100) -> list[dict[str, Any]]:
+               seed: int = 0, block: int = 100,
+               solve_api: bool = True) -> list[dict[str, Any]]:
     """Measure one control step per model, controller and solver; return one row each.
+
+    With ``solve_api``, each model and solver also gets a row ``controller`` =
+    :data:`SOLVE_API_ROW`: :func:`qpretarget.solve_ik` against ``mink.solve_ik`` on the
+    task list a mink user would write (:func:`mink_user_problem`; :func:`bench_solve_api`).
 
     Row keys: ``model``, ``controller``, ``solver``, ``median_us``, ``p90_us``, ``p99_us``,
     ``mink_median_us``, ``mink_p99_us``, ``ratio`` (median over mink's median: below 0.25
@@ -209,12 +194,25 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
     ``failed_solves``, ``projected_solves``, ``same_solution_rel`` (qp-weighted only:
     largest |Δq − Δq_mink| / |Δq_mink| over checked steps), ``versus_weighted``
     (qp-hierarchy only: its median over qp-weighted's), ``cpu``, ``versions``.
+
+    The warnings filters are as they were when it returns.
     """
-    solvers = [s for s in (solvers or BENCH_SOLVERS) if s in installed_solvers()]
-    rows: list[dict[str, Any]] = []
     # qpsolvers warns, on every mink-ik solve with OSQP, that it converts dense matrices:
     # that conversion is part of the baseline being timed, and the warning is noise here.
-    warnings.filterwarnings("ignore", message="Converted matrix")
+    # Only here: the caller's filters are restored on the way out.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Converted matrix")
+        return _bench_step(models, solvers, controllers, steps, warmup, dt, check_every,
+                           seed, block, solve_api)
+
+
+def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
+                controllers: Sequence[str], steps: int, warmup: int, dt: float,
+                check_every: int, seed: int, block: int,
+                solve_api: bool) -> list[dict[str, Any]]:
+    """:func:`bench_step`'s measurement, under the warnings filters it sets."""
+    solvers = [s for s in (solvers or BENCH_SOLVERS) if s in installed_solvers()]
+    rows: list[dict[str, Any]] = []
     cpu, found_versions = cpu_name(), versions()
     for model_name in models:
         robot = load_model(model_name)
@@ -269,12 +267,12 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
                     "median_us": median, "p90_us": p90, "p99_us": p99,
                     "mink_median_us": mink_median, "mink_p99_us": mink_p99,
                     "ratio": median / mink_median, "p99_ratio": p99 / mink_p99,
-                    "iterations": stats.get("solver_iterations", 0) / max(stats["steps"], 1),
+                    "iterations": stats.solver_iterations / max(stats.steps, 1),
                     "tip_error_mm": float(np.mean(tip_error[name]) * 1e3),
                     "points_error_mm": float(np.mean(point_error[name]) * 1e3),
                     "violations": violations[name],
-                    "failed_solves": int(stats.get("failed_solves", 0)),
-                    "projected_solves": int(stats.get("projected_solves", 0)),
+                    "failed_solves": int(stats.failed_solves),
+                    "projected_solves": int(stats.projected_solves),
                     "steps": steps, "cpu": cpu, "versions": found_versions,
                 }
                 if name == "qp-weighted":
@@ -282,6 +280,9 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
                 if name == "qp-hierarchy":
                     row["versus_weighted"] = median / weighted_median
                 rows.append(row)
+            if solve_api:
+                rows.append(bench_solve_api(robot, model_name, stream, solver, steps, warmup,
+                                            dt, block))
     return rows
 
 
@@ -294,17 +295,127 @@ def _solution_difference(controller: QPController, q: np.ndarray, targets: Targe
                          dt: float) -> float:
     """|Δq − Δq_mink| / |Δq_mink| (max norms) for one iteration from ``q``.
 
-    The reference is mink's QP solved by the same solver when that is an active-set
-    solver, else by an installed active-set solver: qpsolvers runs OSQP and ProxQP at
-    their default tolerances, far coarser than ours, which would measure mink's error.
+    The reference is ``mink.solve_ik`` on the controller's own task objects, solved by the
+    same solver when that is an active-set solver, else by an installed active-set solver:
+    qpsolvers runs OSQP and ProxQP at their default tolerances, far coarser than ours,
+    which would measure mink's error.
     """
-    controller.configuration.update(q)
-    ours = controller.solve_step(targets, q, dt)
+    import mink
+
+    controller.update_configuration(q)
+    controller.set_task_targets(targets)
+    solver = controller.solver_for(targets.has_palm_pose)
+    result = solver.compute_step(dt)
+    ours = result.x if result.found else np.full(controller.robot.model.nv, np.nan)
     exact = [name for name in EXACT_SOLVERS if name in installed_solvers()]
-    solver = controller.solver if controller.solver in EXACT_SOLVERS or not exact else exact[0]
-    reference = solve_mink_step(controller, q, targets, dt, solver=solver)
+    name = controller.solver if controller.solver in EXACT_SOLVERS or not exact else exact[0]
+    tasks, limits, constraints = controller.mink_problem(targets)
+    reference = mink.solve_ik(controller.configuration, tasks, dt, name,
+                              damping=controller.damping, limits=limits,
+                              constraints=constraints or None) * dt
     scale = float(np.abs(reference).max())
     return float(np.abs(ours - reference).max() / scale) if scale > 0 else 0.0
+
+
+#: The ``controller`` name of the rows that time :func:`qpretarget.solve_ik` itself.
+SOLVE_API_ROW = "solve_ik (mink tasks)"
+
+
+def mink_user_problem(robot: RobotModel) -> tuple[Any, list, list]:
+    """The task list a mink user would write for this robot: (configuration, tasks, limits).
+
+    A ``mink.FrameTask`` on the palm body (position and orientation), our fingertip tasks
+    in the world frame, a ``mink.PostureTask`` and a ``mink.ConfigurationLimit``: mink's
+    own classes wherever mink has one.
+
+    Example:
+        >>> configuration, tasks, limits = mink_user_problem(load_model("shadow_hand"))
+        >>> [type(task).__name__ for task in tasks][:2], type(limits[0]).__name__
+        (['FrameTask', 'FingertipTask'], 'ConfigurationLimit')
+    """
+    import mink
+
+    from ..keypoints import FINGERS
+    from ..tasks import FingertipTask
+
+    configuration = mink.Configuration(robot.model, robot.initial_q())
+    palm = mink.FrameTask(robot.hand_body, "body", position_cost=1.0, orientation_cost=0.5,
+                          lm_damping=1e-2)
+    tips = [FingertipTask(robot, finger, frame="world", lm_damping=1e-2)
+            for finger in FINGERS]
+    posture = mink.PostureTask(robot.model, cost=1e-3, lm_damping=1e-2)
+    posture.set_target(robot.initial_q())
+    return configuration, [palm, *tips, posture], [mink.ConfigurationLimit(robot.model)]
+
+
+def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets],
+                    solver: str, steps: int, warmup: int, dt: float,
+                    block: int = 100) -> dict[str, Any]:
+    """Time :func:`qpretarget.solve_ik` against ``mink.solve_ik`` on :func:`mink_user_problem`.
+
+    Both solve the same problem at the same configuration at every step (the targets of
+    ``stream`` in the world, the configuration moved by our velocity), in blocks of
+    ``block`` steps taken in turn; ``same_solution_rel`` is the largest
+    |v − v_mink| / |v_mink| over the steps.
+    """
+    import mink
+
+    configuration, tasks, limits = mink_user_problem(robot)
+    palm, tips = tasks[0], tasks[1:6]
+    nv = robot.model.nv
+    times = {"ours": np.full(steps, np.nan), "mink": np.full(steps, np.nan)}
+    worst = 0.0
+    q = robot.initial_q()
+    calls = {"ours": solve_ik, "mink": mink.solve_ik}
+    for start in range(0, warmup + steps, block):
+        stop = min(start + block, warmup + steps)
+        velocities: dict[str, np.ndarray] = {}
+        for name in ("ours", "mink"):
+            function = calls[name]
+            for k in range(start, stop):
+                targets = stream[k]
+                rotation = targets.palm_rotation
+                position = targets.palm_position
+                if rotation is None:
+                    position, rotation = robot.home_hand_pose()
+                world = position + targets.hand_points @ rotation.T
+                for task in tips:
+                    task.set_target(world[task.keypoint])
+                palm.set_target(mink.SE3.from_rotation_and_translation(
+                    mink.SO3.from_matrix(rotation), position))
+                configuration.update(q if name == "ours" else velocities["q"][k - start])
+                if name == "ours":
+                    velocities.setdefault("q", np.zeros((stop - start, nv)))[k - start] = q
+                gc_was_enabled = gc.isenabled()
+                gc.disable()
+                try:
+                    started = time.perf_counter()
+                    velocity = function(configuration, tasks, dt, solver, damping=3e-6,
+                                        limits=limits)
+                    elapsed = time.perf_counter() - started
+                finally:
+                    if gc_was_enabled:
+                        gc.enable()
+                if k >= warmup and k - start >= BLOCK_COLD_STEPS:
+                    times[name][k - warmup] = elapsed
+                if name == "ours":
+                    velocities.setdefault("v", np.zeros((stop - start, nv)))[k - start] = \
+                        velocity
+                    q = np.clip(q + velocity * dt, robot.lower, robot.upper)
+                else:
+                    ours = velocities["v"][k - start]
+                    scale = float(np.abs(velocity).max())
+                    if scale > 0:
+                        worst = max(worst, float(np.abs(ours - velocity).max()) / scale)
+    median, p90, p99 = _percentiles(times["ours"])
+    mink_median, _, mink_p99 = _percentiles(times["mink"])
+    return {"model": model_name, "controller": SOLVE_API_ROW, "solver": solver,
+            "median_us": median, "p90_us": p90, "p99_us": p99,
+            "mink_median_us": mink_median, "mink_p99_us": mink_p99,
+            "ratio": median / mink_median, "p99_ratio": p99 / mink_p99, "iterations": 0.0,
+            "tip_error_mm": float("nan"), "points_error_mm": float("nan"), "violations": 0,
+            "failed_solves": 0, "projected_solves": 0, "steps": steps,
+            "same_solution_rel": worst, "cpu": cpu_name(), "versions": versions()}
 
 
 def format_rows(rows: list[dict[str, Any]]) -> str:

@@ -1,0 +1,654 @@
+"""The ``qpretarget`` command: demo, retarget, bench, models, controllers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .. import __version__
+from ..exceptions import (
+    InputFileNotFound,
+    InvalidInputFile,
+    InvalidParameter,
+    QPRetargetError,
+    UnknownController,
+)
+from .shared import LANDMARKS, MENAGERIE_HAND, shared_file
+
+#: Python parameters set by a flag whose name is not ``--`` and the parameter's name.
+PARAMETER_FLAGS = {"keypoint_filter": "--filter", "noise_std": "--noise"}
+
+
+def _number(kind: type, lowest: float, inclusive: bool, unit: str) -> Callable[[str], float]:
+    """An argparse type: a ``kind`` number above ``lowest`` (or equal, if ``inclusive``)."""
+
+    def parse(text: str):
+        value = kind(text)  # a ValueError makes argparse say "invalid ... value"
+        if not (math.isfinite(value) and (value >= lowest if inclusive else value > lowest)):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>=' if inclusive else '>'} {lowest:g}{unit}, got {text}")
+        return value
+
+    parse.__name__ = f"{'non-negative' if inclusive else 'positive'} {kind.__name__}"
+    return parse
+
+
+_positive_rate = _number(float, 0.0, False, " [Hz]")
+_positive_seconds = _number(float, 0.0, False, " [s]")
+_non_negative_metres = _number(float, 0.0, True, " [m]")
+_positive_int = _number(int, 0, False, "")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in ``--help``: argparse's "(default: X)", unless the help
+    text states the default itself (as it does where the value comes from elsewhere)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" in text or not action.option_strings or action.required
+                or any(action.default is value for value in (None, False, argparse.SUPPRESS))):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> None:
+    """The options of a retargeting run (``demo`` and ``retarget``).
+
+    They default to None, "not given", so that a ``--config`` file's value stands unless
+    the flag is given; the help states the value that applies when neither is.
+    """
+    from ..config import QPConfig, RetargeterConfig
+    from ..control import CONTROLLERS
+
+    parser.add_argument("--config", default=None, metavar="FILE.json",
+                        help="the run's configuration, a RetargeterConfig as JSON: "
+                        "settings[\"config\"] of an OUT.npz, or a whole OUT.npz settings "
+                        "(whose hpe_rate counts too), or RetargeterConfig.save's file; the "
+                        "flags given override its values (default: none, the defaults "
+                        "shown here)")
+    parser.add_argument("--model", default=None,
+                        help="built-in model name (shadow_hand, shadow_ur10) or an MJCF path "
+                        f"(default: {RetargeterConfig.model})")
+    parser.add_argument("--keypoint-map", default=None,
+                        help="keypoint map: a shipped map's name or a JSON file (default: the "
+                        "model's keypoint-named sites, or the shipped map that fits it)")
+    parser.add_argument("--controller", default=None,
+                        help=f"one of {', '.join(sorted(CONTROLLERS))} (default: "
+                        f"{RetargeterConfig.controller}; the paper's baseline is "
+                        "clik-prioritized)")
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="low-pass factor of eq. 2 in (0, 1]; 1 = no filtering "
+                        f"(default: {RetargeterConfig.alpha:g})")
+    if demo:
+        parser.add_argument("--hpe-rate", type=_positive_rate, default=None,
+                            help="rate of the synthetic HPE stream [Hz] (default: 30)")
+    else:
+        parser.add_argument("--hpe-rate", type=_positive_rate, default=None,
+                            help="resample the input to this HPE rate [Hz] (default: the "
+                            "input's own rate, or the --config settings' hpe_rate)")
+    parser.add_argument("--control-rate", type=_positive_rate, default=None,
+                        help=f"control rate [Hz] (default: {RetargeterConfig.control_rate:g})")
+    parser.add_argument("--solver", default=None,
+                        help="QP solver of the qp-* and mink-ik controllers (default: "
+                        f"{QPConfig.solver})")
+    parser.add_argument("--iterations", type=_positive_int, default=None,
+                        help="QP iterations per control step, qp-* and mink-ik (default: "
+                        f"{QPConfig.iterations})")
+    parser.add_argument("--coupling", choices=["hard", "soft"], default=None,
+                        help="J1/J2 coupling from the model's fixed tendons, qp-* "
+                        "controllers (default: none)")
+    parser.add_argument("--point-frame", choices=["hand", "world"], default=None,
+                        help="qp-* and mink-ik: anchor the finger targets at the palm as it "
+                        "is (hand) or, on a hand without an arm, at the palm's home pose, so "
+                        f"the wrist helps the fingertips (world) (default: {QPConfig.point_frame})")
+    parser.add_argument("--filter", choices=["lowpass", "one-euro"], default=None,
+                        help="keypoint filter: the paper's low-pass (eq. 2, --alpha) or the "
+                        "1-euro filter (less lag, set for the HPE rate by one_euro_params) "
+                        f"(default: {RetargeterConfig.keypoint_filter})")
+    parser.add_argument("--min-cutoff", type=float, default=None,
+                        help="1-euro rest cutoff [Hz] (default: from the HPE rate and "
+                        "--alpha, or the --config file's 1-euro settings)")
+    parser.add_argument("--beta", type=float, default=None,
+                        help="1-euro speed coefficient [Hz s/m] (default: one_euro_params's, "
+                        "or the --config file's 1-euro settings)")
+
+
+#: The run options that change a controller's configuration, by parameter name.
+CONTROLLER_OPTIONS = ("solver", "iterations", "coupling", "point_frame")
+
+
+def _read_config(path: str):
+    """The RetargeterConfig of a ``--config`` file, and the hpe_rate of a whole settings."""
+    from ..config import RetargeterConfig
+
+    file = Path(path)
+    if not file.is_file():
+        raise InputFileNotFound(f"--config {path}: no such file (resolved to "
+                                f"{file.resolve()}).")
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InvalidInputFile(f"--config {path} is not JSON ({error}); give a "
+                               "RetargeterConfig's JSON, or an OUT.npz settings.") from None
+    hpe_rate = None
+    if isinstance(data, dict) and "config" in data:  # a results file's whole settings
+        if data["config"] is None:
+            raise InvalidInputFile(
+                f"--config {path}: these settings hold no configuration (the run used an "
+                "object with no data form, such as a filter object).")
+        hpe_rate = data.get("hpe_rate")
+        data = data["config"]
+    try:
+        return RetargeterConfig.from_dict(data), hpe_rate
+    except QPRetargetError as error:
+        # The file's names, not flags: the values came from the file.
+        raise InvalidParameter(f"--config {path}: {error}") from None
+
+
+def _run_config(args: argparse.Namespace, hpe_t):
+    """The run's RetargeterConfig: the ``--config`` file's (or the defaults), with the
+    flags given over it; and the HPE rate to resample to (None: the input's own)."""
+    import numpy as np
+
+    from ..config import RetargeterConfig
+
+    base, file_hpe_rate = (_read_config(args.config) if args.config
+                           else (RetargeterConfig(), None))
+    controller = args.controller or base.controller
+    params = {name: getattr(args, name) for name in CONTROLLER_OPTIONS
+              if getattr(args, name) is not None}
+    refused = _options_not_taken(controller, params)
+    if refused is not None:
+        raise refused
+    changes = {key: value for key, value in (
+        ("model", args.model), ("keypoint_map", args.keypoint_map),
+        ("controller", args.controller), ("alpha", args.alpha),
+        ("control_rate", args.control_rate)) if value is not None}
+    hpe_rate = args.hpe_rate if args.hpe_rate is not None else file_hpe_rate
+    keypoint_filter = args.filter or base.keypoint_filter
+    if keypoint_filter != "one-euro" and (args.min_cutoff is not None or args.beta is not None):
+        raise InvalidParameter("--min-cutoff and --beta set the 1-euro filter: add "
+                               "--filter one-euro.")
+    if keypoint_filter == "one-euro":
+        if base.keypoint_filter == "one-euro" and base.filter_params:
+            filter_params = dict(base.filter_params)
+        else:
+            from .evaluation import one_euro_params
+
+            rate = hpe_rate or (1.0 / float(np.median(np.diff(hpe_t))) if len(hpe_t) > 1
+                                else 30.0)
+            filter_params = one_euro_params(rate, alpha=changes.get("alpha", base.alpha))
+        for key, value in (("min_cutoff", args.min_cutoff), ("beta", args.beta)):
+            if value is not None:
+                filter_params[key] = value
+        changes.update(keypoint_filter="one-euro", filter_params=filter_params)
+    elif args.filter is not None:
+        changes["keypoint_filter"] = args.filter
+    return base.updated(params, **changes), hpe_rate
+
+
+def _run(config, hpe_t, keypoints, hpe_rate: float | None, progress: bool | None):
+    from ..metrics import summarize
+    from ..retarget import Retargeter
+
+    retargeter = Retargeter(config=config)
+    started = time.perf_counter()
+    result = retargeter.run(hpe_t, keypoints, hpe_rate=hpe_rate, progress=progress)
+    wall = time.perf_counter() - started
+    return result, summarize(result), wall
+
+
+def _options_not_taken(controller: str, params: dict) -> InvalidParameter | None:
+    """An error naming the flags ``controller`` takes no parameter for, if there are any.
+
+    The controller's configuration class decides (as
+    :func:`qpretarget.control.make_controller` does); None when it takes them all, or when
+    the controller is unknown (the configuration says so).
+    """
+    from ..control import CONTROLLERS
+    from ..control.base import controller_parameters
+
+    try:
+        accepted = controller_parameters(controller)
+    except UnknownController:
+        return None
+    if accepted is None:
+        return None
+    refused = [name for name in params if name not in accepted]
+    if not refused:
+        return None
+    flags = ", ".join(_flag(name) for name in refused)
+    others = sorted(name for name in CONTROLLERS
+                    if (takes := controller_parameters(name)) is None
+                    or all(option in takes for option in refused))
+    one = len(refused) == 1
+    where = ""
+    if others:
+        where = f" ({'it is an option' if one else 'they are options'} of {', '.join(others)})"
+    return InvalidParameter(f"{flags}: the {controller} controller takes no such setting"
+                            f"{where}. Leave {'it' if one else 'them'} out, or choose another "
+                            "--controller.")
+
+
+def _flag(parameter: str) -> str:
+    """The command-line flag of a Python parameter (``keypoint_map`` -> ``--keypoint-map``)."""
+    return PARAMETER_FLAGS.get(parameter, "--" + parameter.replace("_", "-"))
+
+
+def error_message(error: QPRetargetError, parser: argparse.ArgumentParser | None = None) -> str:
+    """The message of ``error`` for a user of the command line: an argument it names is
+    named by its flag (``--fps``, not ``fps``), when the command has that flag.
+
+    Example:
+        >>> error = InvalidParameter("{option} must be in (0, 1], got 2.", parameter="alpha")
+        >>> error_message(error)
+        '--alpha must be in (0, 1], got 2.'
+    """
+    if error.parameter is None:
+        return str(error)
+    flag = _flag(error.parameter)
+    if flag not in _all_flags(parser or build_parser()):
+        return str(error)
+    return error.message_for(flag)
+
+
+def _all_flags(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string of the parser and of its subcommands."""
+    flags: set[str] = set()
+    stack = [parser]
+    while stack:
+        current = stack.pop()
+        for action in current._actions:
+            flags.update(action.option_strings)
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend(action.choices.values())
+    return flags
+
+
+#: The columns of the demo's side-by-side table: heading, unit, Summary field, format.
+COMPARISON_COLUMNS = (
+    ("all joints", "mm", "all_joints_mm", "{:.2f}"),
+    ("fingertips", "mm", "fingertips_mm", "{:.2f}"),
+    ("DIPs", "mm", "dips_mm", "{:.2f}"),
+    ("lag", "s", "lag_s", "{:.2f}"),
+    ("step median", "us", "step_median_us", "{:.0f}"),
+    ("step p99", "us", "step_p99_us", "{:.0f}"),
+    ("violations", "", "joint_limit_violations", "{:d}"),
+)
+
+
+def format_comparison(summaries) -> str:
+    """A table of :class:`~qpretarget.metrics.Summary` rows side by side, one per controller.
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> row = SimpleNamespace(controller="qp-weighted", all_joints_mm=2.0,
+        ...                       fingertips_mm=0.5, dips_mm=3.0, lag_s=0.3,
+        ...                       step_median_us=90.0, step_p99_us=180.0,
+        ...                       joint_limit_violations=0)
+        >>> print(format_comparison([row]))
+        controller          all joints  fingertips   DIPs   lag  step median  step p99  violations
+                                  [mm]        [mm]   [mm]   [s]         [us]      [us]
+        qp-weighted               2.00        0.50   3.00  0.30           90       180           0
+    """
+    head, units = f"{'controller':18s}", f"{'':18s}"
+    rows = [f"{summary.controller:18s}" for summary in summaries]
+    for name, unit, key, style in COMPARISON_COLUMNS:
+        width = max(len(name), 4) + 2
+        head += f"{name:>{width}s}"
+        units += f"{f'[{unit}]' if unit else '':>{width}s}"
+        rows = [row + f"{style.format(getattr(summary, key)):>{width}s}"
+                for row, summary in zip(rows, summaries, strict=True)]
+    lines = [head, units, *rows]
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from ..config import CLIKConfig
+    from ..metrics import format_summary
+    from ..synth import sample_hpe, slow_trajectory
+    from .plots import plot_finger_errors
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    trajectory = slow_trajectory(duration=args.duration, wrist_motion=True, seed=args.seed)
+    rate = args.hpe_rate or 30.0
+    hpe_t, frames = sample_hpe(trajectory, rate=rate, noise_std=args.noise, seed=args.seed)
+    args.hpe_rate = None  # the stream is sampled at that rate already
+    config, _ = _run_config(args, hpe_t)
+    # The baseline beside a QP controller, or the default QP controller beside a CLIK one.
+    other = config.updated(controller="qp-weighted" if isinstance(
+        config.controller_config, CLIKConfig) else "clik-prioritized")
+    result, summary, wall = _run(config, hpe_t, frames, None, progress=None)
+    _, other_summary, other_wall = _run(other, hpe_t, frames, None, progress=None)
+    result.settings.update(demo_trajectory="slow", demo_hpe_rate=rate, demo_noise=args.noise,
+                           demo_seed=args.seed)
+    results_path = result.save(out / "results.npz")
+    plot_path = plot_finger_errors(
+        result, out / "finger_errors.png",
+        title=f"slow trajectory, {config.controller}, HPE {rate:g} Hz")
+    (out / "summary.json").write_text(json.dumps(
+        dict(summary.as_dict(), comparison=other_summary.as_dict()), indent=2) + "\n")
+    print(f"qpretarget {__version__} demo: synthetic slow trajectory ({args.duration:g} s, "
+          f"HPE {rate:g} Hz, noise {args.noise * 1e3:g} mm) on {config.model}")
+    print(format_summary(summary))
+    rows = ([other_summary, summary] if other.controller == "clik-prioritized"
+            else [summary, other_summary])
+    print(f"\nside by side on the same stream (the paper's baseline first; {other.controller}"
+          " with its defaults):")
+    print(format_comparison(rows))
+    print(f"  wall time {wall:.1f} s ({config.controller}), {other_wall:.1f} s "
+          f"({other.controller})")
+    print(f"wrote {results_path}, {plot_path} and {out / 'summary.json'} (of "
+          f"{config.controller})")
+    return 0
+
+
+def _retarget(args: argparse.Namespace) -> int:
+    from ..io import read_keypoints
+    from ..metrics import format_summary
+    from .plots import plot_finger_errors
+
+    output = Path(args.output)
+    if output.suffix != ".npz":
+        # Before the run: numpy would write OUT.npz under another name than the one given.
+        raise InvalidParameter(
+            f"-o/--output {args.output}: the results file is an .npz archive; give a name "
+            f"ending in .npz, in lower case (e.g. {output.with_suffix('.npz')}): numpy adds "
+            ".npz to any other name.")
+    sequence = read_keypoints(args.input, fps=args.fps)
+    config, hpe_rate = _run_config(args, sequence.t)
+    result, summary, wall = _run(config, sequence.t, sequence.keypoints, hpe_rate,
+                                 progress=None if not args.quiet else False)
+    result.settings.update(input=str(args.input))
+    path = result.save(args.output)
+    print(format_summary(summary))
+    print(f"  wall time {wall:.1f} s for {len(sequence.t)} frames")
+    print(f"wrote {path}")
+    if args.plot:
+        print(f"wrote {plot_finger_errors(result, args.plot)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _bench_step(args: argparse.Namespace) -> int:
+    from .bench import bench_step, format_rows, versions, write_json
+    from .bench_defaults import DEFAULT_ITERATIONS
+
+    stream_only = [flag for flag, given in (
+        ("--controller", args.controller), ("--frames", args.frames is not None),
+        ("--iterations", args.iterations != DEFAULT_ITERATIONS), ("--no-peers", args.no_peers),
+        ("--out", args.out), ("--point-frame", args.point_frame != "hand")) if given]
+    if stream_only:
+        raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
+                               "stream`, not of `bench step`.")
+    models = [args.model] if isinstance(args.model, str) else args.model
+    models = models or _default_bench_models()
+    steps, warmup = (300, 50) if args.quick else (args.steps, args.warmup)
+    print(f"qpretarget bench step: {steps} measured steps after {warmup} warm-up steps, "
+          "one QP iteration per step; ratio = median (p99) over mink.solve_ik's in the "
+          "same run")
+    print("versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
+    rows = bench_step(models, solvers=args.solver or None, steps=steps, warmup=warmup)
+    print(format_rows(rows))
+    if args.json:
+        print(f"wrote {write_json(rows, args.json)}")
+    return 0
+
+
+def _eval_paper(args: argparse.Namespace) -> int:
+    from .evaluation import (
+        EvalConfig,
+        format_lag_table,
+        format_table_one,
+        format_table_two,
+        run_paper_evaluation,
+    )
+
+    overrides = {"model": args.model}
+    if args.seeds is not None:
+        overrides["seeds"] = args.seeds
+    if args.landmarks != "none":
+        landmarks = args.landmarks or shared_file(LANDMARKS)
+        overrides["landmarks"] = str(landmarks) if landmarks else None
+    config = EvalConfig.quick(**overrides) if args.quick else EvalConfig(**overrides)
+    no_landmarks = ("none (--landmarks none)" if args.landmarks == "none"
+                    else "none (not in the shared folder, $QPRETARGET_SHARED or ../shared; "
+                    "pass --landmarks FILE)")
+    print(f"qpretarget eval paper{' --quick' if args.quick else ''}: model {config.model}, "
+          f"{config.seeds} seed(s), {config.duration:g} s trajectories, real landmarks: "
+          f"{config.landmarks or no_landmarks}")
+    results = run_paper_evaluation(config, args.out, progress=None if not args.quiet else False)
+    print("\nTable I, mean error over all finger points [mm] (true motion):")
+    print(format_table_one(results["table_i"]))
+    print("\nTable II, slow trajectory:")
+    print(format_table_two(results["table_ii"]))
+    print("\nLag and jitter:")
+    print(format_lag_table(results["lag"]))
+    if results["real"]:
+        print(f"\nReal landmarks ({results['real']['file']}), all finger points [mm]:")
+        print(format_table_one(results["real"]["table_i"], paper=False))
+        print(format_table_two(results["real"]["table_ii"], paper=False))
+    print("\nGoals:")
+    for goal in results["goals"]:
+        print(f"  {'met' if goal['met'] else 'NOT met'}: {goal['goal']}. {goal['evidence']}")
+    print(f"self-check: {'; '.join(results['problems']) or 'ok'}")
+    print(f"wall time {results['timing']['total_s']:.0f} s; wrote {Path(args.out) / 'report.md'}"
+          f" and {Path(args.out) / 'results.json'}")
+    return 1 if results["problems"] else 0
+
+
+def _bench_stream(args: argparse.Namespace) -> int:
+    from .bench import write_json
+    from .bench_stream import (
+        QUICK_FRAMES,
+        bench_stream,
+        format_report,
+        record_stream,
+        write_outputs,
+    )
+
+    started = time.perf_counter()
+    # --frames wins over --quick; 0 is a bad value, not "unset".
+    frames = args.frames if args.frames is not None else (QUICK_FRAMES if args.quick else None)
+    stream = record_stream(args.model, frames=frames)
+    report = bench_stream(stream, controllers=args.controller, solvers=args.solver,
+                          iterations=args.iterations, peers=not args.no_peers,
+                          point_frame=args.point_frame)
+    if args.no_peers:
+        report.notes.append("peers skipped: --no-peers")
+    report.wall_s = time.perf_counter() - started
+    text = format_report(report)
+    print(text, end="")
+    if args.json:
+        print(f"wrote {write_json(report.as_dict(), args.json)}")
+    if args.out:
+        written = write_outputs(report, args.out)
+        print("wrote " + ", ".join(str(path) for path in written))
+    print(f"wall time {time.perf_counter() - started:.1f} s (recording the stream, "
+          f"{len(report.rows)} rows, peers and writing)")
+    return 0
+
+
+def _add_stream_options(parser: argparse.ArgumentParser, subcommand: bool = False) -> None:
+    """The stream benchmark's options, on ``bench`` and again on ``bench stream``.
+
+    On the subcommand they default to nothing (``SUPPRESS``), so that an option given
+    before the word ``stream`` is not overwritten by the subcommand's default.
+    """
+    from .bench_defaults import DEFAULT_ITERATIONS, QUICK_FRAMES
+
+    def default(value):
+        return argparse.SUPPRESS if subcommand else value
+
+    parser.add_argument("--model", default=default(None),
+                        help="built-in model name or MJCF path (default: the real Shadow Hand "
+                        "of $QPRETARGET_SHARED or ../shared, else shadow_hand on a synthetic "
+                        "stream); with an arm (shadow_ur10) the palm targets drive it")
+    parser.add_argument("--solver", action="append", default=default(None),
+                        help="QP solver (repeatable; default: the installed ones of daqp, "
+                        "osqp, proxqp, quadprog)")
+    parser.add_argument("--controller", action="append", default=default(None),
+                        help="controller (repeatable; default: every registered one)")
+    parser.add_argument("--iterations", type=int, default=default(DEFAULT_ITERATIONS),
+                        help="control steps per HPE frame (dt = 1 / (rate * iterations)) "
+                        f"(default: {DEFAULT_ITERATIONS})")
+    parser.add_argument("--frames", type=int, default=default(None),
+                        help="use only the first N frames of the stream (default: all)")
+    parser.add_argument("--quick", action="store_true", default=default(False),
+                        help=f"the first {QUICK_FRAMES} frames (for CI)")
+    parser.add_argument("--no-peers", action="store_true", default=default(False),
+                        help="do not run the peers")
+    parser.add_argument("--point-frame", choices=["hand", "world"], default=default("hand"),
+                        help="the QP controllers' point frame (world: on a hand without an "
+                        "arm, the wrist helps the fingertips) (default: hand)")
+    parser.add_argument("--json", default=default(None),
+                        help="write the report as JSON (default: none)")
+    parser.add_argument("--out", default=default(None),
+                        help="folder for bench.md, bench.json and bench.png (default: none)")
+
+
+def _default_bench_models() -> list[str]:
+    """The built-in hand-arm, and the real Shadow Hand when the shared folder is there."""
+    hand = shared_file(MENAGERIE_HAND)
+    return [str(hand) if hand else "shadow_hand", "shadow_ur10"]
+
+
+def _models(args: argparse.Namespace) -> int:
+    from ..models import BUILTIN_MAPS, BUILTIN_MODELS, assets_dir, load_model
+
+    for name in BUILTIN_MODELS:
+        robot = load_model(name)
+        print(f"{name:14s} {robot.nq:3d} joints  hand frame {robot.hand_body!r}  "
+              f"{assets_dir() / BUILTIN_MODELS[name]}")
+    for name in BUILTIN_MAPS:
+        print(f"map {name}")
+    return 0
+
+
+def _controllers(args: argparse.Namespace) -> int:
+    from ..control import CONTROLLERS
+
+    for name, cls in sorted(CONTROLLERS.items()):
+        doc = (cls.__doc__ or "").strip().splitlines()
+        print(f"{name:18s} {doc[0] if doc else ''}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``qpretarget`` command."""
+    parser = argparse.ArgumentParser(
+        prog="qpretarget",
+        description="Retarget human hand keypoints to a robot hand on an arm.")
+    parser.add_argument("--version", action="version", version=f"qpretarget {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", formatter_class=_HelpFormatter,
+                          help="retarget a built-in synthetic trajectory with a QP controller "
+                          "and the paper's baseline, side by side, and plot it")
+    _add_run_options(demo, demo=True)
+    demo.add_argument("--out", default="qpretarget-demo", help="output folder")
+    demo.add_argument("--duration", type=_positive_seconds, default=20.0,
+                      help="trajectory length [s]")
+    demo.add_argument("--noise", type=_non_negative_metres, default=0.002,
+                      help="HPE noise std [m]")
+    demo.add_argument("--seed", type=int, default=0,
+                      help="random seed of the trajectory and of the noise")
+    demo.set_defaults(func=_demo)
+
+    retarget = sub.add_parser("retarget", formatter_class=_HelpFormatter,
+                              help="retarget a keypoint file")
+    retarget.add_argument("input", help=".npz (keypoints + t or fps), MediaPipe landmarks "
+                          ".npz, or a pickled list of (21, 3) arrays (needs --fps)")
+    retarget.add_argument("-o", "--output", required=True, help="results file OUT.npz")
+    _add_run_options(retarget)
+    retarget.add_argument("--fps", type=_positive_rate, default=None,
+                          help="frame rate of the input when the file does not carry it "
+                          "(default: the file's own)")
+    retarget.add_argument("--plot", default=None,
+                          help="also write the error plot (PNG) (default: none)")
+    retarget.add_argument("--json", default=None,
+                          help="also write the summary (JSON) (default: none)")
+    retarget.add_argument("--quiet", action="store_true", help="no progress bar")
+    retarget.set_defaults(func=_retarget)
+
+    bench = sub.add_parser(
+        "bench", help="benchmarks (median and tails, ratios to mink); without a subcommand: "
+        "the stream benchmark")
+    _add_stream_options(bench)
+    bench.set_defaults(func=_bench_stream)
+    bench_sub = bench.add_subparsers(dest="bench_command", required=False)
+    stream = bench_sub.add_parser(
+        "stream", help="every controller x solver on one recorded target stream, with peers "
+        "(the default of `qpretarget bench`)")
+    _add_stream_options(stream, subcommand=True)
+    stream.set_defaults(func=_bench_stream)
+    step = bench_sub.add_parser("step", help="time one control step per model, controller "
+                                "and solver against mink.solve_ik")
+    # The options `bench` has too default to nothing here, so that one given before the
+    # word `step` counts (see _add_stream_options).
+    step.add_argument("--model", action="append", default=argparse.SUPPRESS,
+                      help="model name or MJCF path (repeatable; default: the real Shadow "
+                      "Hand from $QPRETARGET_SHARED or ../shared when present, and shadow_ur10)")
+    step.add_argument("--solver", action="append", default=argparse.SUPPRESS,
+                      help="solver (repeatable; default: every installed one)")
+    step.add_argument("--steps", type=int, default=2000, help="measured steps per row")
+    step.add_argument("--warmup", type=int, default=200, help="unmeasured steps first")
+    step.add_argument("--quick", action="store_true", default=argparse.SUPPRESS,
+                      help="300 steps (for CI)")
+    step.add_argument("--json", default=argparse.SUPPRESS,
+                      help="write the rows as JSON (default: none)")
+    step.set_defaults(func=_bench_step)
+
+    evaluate = sub.add_parser("eval", help="evaluations: the paper's experiments")
+    eval_sub = evaluate.add_subparsers(dest="eval_command", required=True)
+    paper = eval_sub.add_parser("paper", help="reproduce the paper's Tables I-II, Fig. 6-9 "
+                                "and its lag, on synthetic and real data")
+    paper.add_argument("--out", required=True, help="output folder (report.md, results.json, "
+                       "figures)")
+    paper.add_argument("--model", default="shadow_ur10", help="model name or MJCF path")
+    paper.add_argument("--seeds", type=int, default=None, help="runs per configuration "
+                       "(default 3; 1 with --quick)")
+    paper.add_argument("--landmarks", default=None, help="real landmarks file (default: the "
+                       "one in $QPRETARGET_SHARED or ../shared when present; 'none' to leave the "
+                       "real tables out)")
+    paper.add_argument("--quick", action="store_true", help="short trajectories, one seed "
+                       "(for CI): the same tables, smaller")
+    paper.add_argument("--quiet", action="store_true", help="no progress bar")
+    paper.set_defaults(func=_eval_paper)
+
+    models = sub.add_parser("models", help="list the built-in models and keypoint maps")
+    models.set_defaults(func=_models)
+    controllers = sub.add_parser("controllers", help="list the controllers")
+    controllers.set_defaults(func=_controllers)
+    # Every parser shows every default in its --help.
+    stack = [parser]
+    while stack:
+        current = stack.pop()
+        current.formatter_class = _HelpFormatter
+        for action in current._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend(action.choices.values())
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``qpretarget`` command."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except QPRetargetError as error:
+        print(f"qpretarget: error: {error_message(error, parser)}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""The solve layer, in mink's vocabulary: tasks + limits + configuration -> a joint velocity.
+
+* :func:`solve_ik` / :class:`IKSolver`: one weighted QP, a drop-in for ``mink.solve_ik``;
+* :func:`solve_hierarchy` / :class:`HierarchicalIKSolver`: strict priorities, one QP per
+  level, hard limits at every level;
+* QP back-ends, one module each behind a registry (:func:`make_backend`), each returning a
+  :class:`QPResult` with the primal residual, iterations and solve time.
+
+Example:
+    >>> import mink
+    >>> from qpretarget.models import load_model
+    >>> from qpretarget.solvers import solve_ik
+    >>> robot = load_model("shadow_hand")
+    >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+    >>> posture = mink.PostureTask(robot.model, cost=1.0)
+    >>> posture.set_target(robot.initial_q())
+    >>> solve_ik(configuration, [posture], 0.01, "daqp").shape
+    (24,)
+"""
+
+from .backend import INFINITE_BOUND as INFINITE_BOUND
+from .backend import QPBackend as QPBackend
+from .backend import QPResult as QPResult
+from .hierarchy import SOLVERS_TAKING_DEPENDENT_EQUALITIES as SOLVERS_TAKING_DEPENDENT_EQUALITIES
+from .hierarchy import HierarchicalIKSolver as HierarchicalIKSolver
+from .hierarchy import HierarchyResult as HierarchyResult
+from .hierarchy import solve_hierarchy as solve_hierarchy
+from .ik_solver import IKSolver as IKSolver
+from .ik_solver import solve_ik as solve_ik
+from .registry import BACKENDS as BACKENDS
+from .registry import installed_solvers as installed_solvers
+from .registry import make_backend as make_backend
+from .registry import register_backend as register_backend

@@ -1,0 +1,210 @@
+r"""The QP back-end interface: one dense problem in, a :class:`QPResult` out.
+
+Every back-end solves
+
+.. math::
+
+    \min_x \tfrac12 x^T H x + c^T x \quad \text{s.t.} \quad
+    l \le x \le u, \quad A x = b, \quad G x \le h
+
+and never raises on a failed solve: it returns ``found=False`` with the solver's own words
+in ``status`` (a back-end's exception is caught and its message kept), so the caller decides
+what a failure means (:mod:`qpretarget.control.safety` holds the configuration).
+
+Example:
+    >>> import numpy as np
+    >>> from qpretarget.solvers import make_backend
+    >>> result = make_backend("quadprog").solve(np.eye(2), np.array([-1.0, -3.0]),
+    ...                                         np.full(2, -2.0), np.full(2, 2.0))
+    >>> result.found, result.x.round(6).tolist(), result.primal_residual
+    (True, [1.0, 2.0], 0.0)
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: Bounds beyond this magnitude are "no bound" for solvers that want finite numbers.
+INFINITE_BOUND = 1e20
+
+
+@dataclass
+class QPResult:
+    """Outcome of one solve.
+
+    Attributes:
+        x: The solution (n,), or None when none was found.
+        found: True when the solver reported success with a finite solution.
+        iterations: Solver iterations (0 when the solver does not say).
+        solve_time: Wall seconds spent inside the solver call.
+        status: The solver's own status text.
+        primal_residual: Largest violation of the constraints at ``x`` (box, equality and
+            inequality rows), in the units of ``x``; NaN when there is no solution.
+
+    Example:
+        >>> QPResult(None, False, status="infeasible").primal_residual
+        nan
+    """
+
+    x: np.ndarray | None
+    found: bool
+    iterations: int = 0
+    solve_time: float = 0.0
+    status: str = ""
+    primal_residual: float = math.nan
+
+
+def clip(values: np.ndarray, lower: Any, upper: Any, out: np.ndarray | None = None) -> np.ndarray:
+    """``np.clip`` as two ufunc calls: the same result at a fraction of np.clip's overhead.
+
+    Example:
+        >>> clip(np.array([-2.0, 0.5, 3.0]), -1.0, 1.0).tolist()
+        [-1.0, 0.5, 1.0]
+    """
+    out = np.maximum(values, lower, out=out)
+    return np.minimum(out, upper, out=out)
+
+
+def finite_bounds(values: np.ndarray) -> np.ndarray:
+    """Bounds with infinities replaced by :data:`INFINITE_BOUND`, for solvers that need it."""
+    return clip(values, -INFINITE_BOUND, INFINITE_BOUND)
+
+
+def objective_scale(H: np.ndarray) -> float:
+    """1 / max|H|, the factor that brings the objective to unit scale (1 if H is zero).
+
+    Every back-end scales H and c by it. That leaves the minimiser unchanged, but the
+    solvers' absolute tolerances then mean the same on every problem: a hand's H is about
+    1e-4 at most (m/rad Jacobians, posture weight 1e-6), on which, unscaled, ProxQP
+    reported feasible problems as primal infeasible, OSQP stopped 10 % away from the
+    optimum, and DAQP's solutions of the hierarchy's semi-definite levels were up to 4 %
+    (of the objective) from optimal. H is positive semi-definite, so its largest entry
+    is on its diagonal (|H_ij| <= sqrt(H_ii H_jj)): reading the diagonal is enough.
+
+    Example:
+        >>> objective_scale(np.diag([1e-4, 2e-4]))
+        5000.0
+    """
+    top = float(H.diagonal().max()) if H.size else 0.0
+    return 1.0 / top if math.isfinite(top) and top > 0.0 else 1.0
+
+
+def primal_residual(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                    A: np.ndarray | None = None, b: np.ndarray | None = None,
+                    G: np.ndarray | None = None, h: np.ndarray | None = None) -> float:
+    """Largest constraint violation at ``x``: box, ``|Ax - b|`` and ``Gx - h`` (0 if none).
+
+    Example:
+        >>> primal_residual(np.array([1.5]), np.array([0.0]), np.array([1.0]))
+        0.5
+    """
+    residual = float(np.maximum(x - upper, lower - x).max()) if x.size else 0.0
+    if A is not None and A.shape[0]:
+        residual = max(residual, float(np.abs(A @ x - b).max()))
+    if G is not None and G.shape[0]:
+        residual = max(residual, float((G @ x - h).max()))
+    return max(residual, 0.0)
+
+
+def guarded_solve(backend: QPBackend, *problem: np.ndarray | None) -> QPResult:
+    """``backend.solve(*problem)``, with whatever it raises or returns that is not a finite
+    solution turned into a failed :class:`QPResult`: a user's back-end may do either.
+
+    Example:
+        >>> class Broken(QPBackend):
+        ...     name = "broken"
+        ...     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+        ...         raise RuntimeError("out of memory")
+        >>> guarded_solve(Broken(), np.eye(1), np.ones(1), -np.ones(1), np.ones(1)).status
+        "broken raised RuntimeError('out of memory')"
+    """
+    try:
+        result = backend.solve(*problem)
+    except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
+        return QPResult(None, False, 0, 0.0, f"{backend.name or type(backend).__name__} "
+                        f"raised {error!r}")
+    if not isinstance(result, QPResult):
+        return QPResult(None, False, 0, 0.0, f"{backend.name} returned {type(result).__name__}"
+                        ", not a QPResult")
+    x = result.x
+    if result.found and not backend.finite_when_found and (
+            x is None or not math.isfinite(float(np.sum(x)))):
+        return QPResult(None, False, result.iterations, result.solve_time,
+                        f"{result.status}, but the solution is not finite")
+    return result
+
+
+class QPBackend(abc.ABC):
+    """A QP solver behind one ``solve`` call; subclasses may keep a workspace.
+
+    Subclasses set :attr:`name`, implement :meth:`solve` and register with
+    :func:`~qpretarget.solvers.register_backend`.
+
+    Example:
+        >>> class Zero(QPBackend):
+        ...     name = "zero"
+        ...     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+        ...         return self._finish(np.zeros_like(c), True, 0, time.perf_counter(),
+        ...                             "solved", lower, upper)
+        >>> Zero().solve(np.eye(1), np.ones(1), -np.ones(1), np.ones(1)).found
+        True
+    """
+
+    name: str = ""
+    #: Whether :meth:`solve` itself never reports ``found`` with a non-finite ``x`` (ours
+    #: check; a user's back-end is checked by :func:`guarded_solve`).
+    finite_when_found: bool = False
+
+    def __init__(self, **options: Any):
+        self.options = dict(options)
+        self.previous: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Drop the workspace and the warm start."""
+        self.previous = None
+
+    @abc.abstractmethod
+    def solve(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              A: np.ndarray | None = None, b: np.ndarray | None = None,
+              G: np.ndarray | None = None, h: np.ndarray | None = None) -> QPResult:
+        """Solve the problem of the module docstring; never raises on solver failure."""
+
+    @staticmethod
+    def _invalid(H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult | None:
+        """A failed result for a problem holding NaN (or infinite costs), else None.
+
+        Such a problem is not passed to the solver: ProxQP, for one, iterates to its
+        iteration limit on it (seconds through qpsolvers). Infinite bounds are allowed.
+        Sums stand in for element-wise checks (a NaN or infinity makes a sum non-finite),
+        because this runs on every solve of a 1 kHz loop.
+        """
+        total = float(H.sum()) + float(c.sum())
+        for matrix in (A, b, G):
+            if matrix is not None:
+                total += float(matrix.sum())
+        # upper - lower is NaN only where a bound is NaN (or both are the same infinity).
+        gaps = float((upper - lower).min()) if upper.size else 0.0
+        if h is not None and np.isnan(h).any():
+            gaps = math.nan
+        if math.isfinite(total) and not math.isnan(gaps):
+            return None
+        return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
+
+    def _finish(self, x: np.ndarray | None, found: bool, iterations: int, started: float,
+                status: str, lower: np.ndarray, upper: np.ndarray,
+                A: np.ndarray | None = None, b: np.ndarray | None = None,
+                G: np.ndarray | None = None, h: np.ndarray | None = None) -> QPResult:
+        """The result of a solve that started at ``started`` (``time.perf_counter``)."""
+        elapsed = time.perf_counter() - started
+        ok = bool(found and x is not None and math.isfinite(float(x.sum())))
+        if not ok:
+            return QPResult(None, False, int(iterations), elapsed, status)
+        self.previous = x
+        return QPResult(x, True, int(iterations), elapsed, status,
+                        primal_residual(x, lower, upper, A, b, G, h))

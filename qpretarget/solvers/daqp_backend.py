@@ -1,0 +1,179 @@
+"""DAQP (dual active set), called directly: the default back-end of the QP controllers."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from .backend import INFINITE_BOUND, QPBackend, QPResult
+from .registry import register_backend
+
+
+@register_backend
+class DaqpBackend(QPBackend):
+    """DAQP (dual active set), called directly; warm-started with the previous active set.
+
+    Options are DAQP settings (``primal_tol``, ``iter_limit``, ...). The warm start marks
+    the constraints that were active at the previous solution (``sense`` flag 1) instead of
+    passing ``primal_start``: a qpsolvers change that passed ``primal_start`` to DAQP made
+    Pink IK a silent no-op with daqp 0.7.2 (IsaacLab#5902).
+
+    ``zero_tol`` defaults to 1e-15 (DAQP's own default is 1e-11): the hierarchy's levels
+    are semi-definite but for the damping (1e-12 of a unit-scaled H), which DAQP's default
+    takes for zero; it then regularises on its own and the level-1 solution moved by up to
+    5e-4 of the tip error with the warm start (on ``shadow_ur10``). A solve that fails so is
+    repeated once, cold, with DAQP's 1e-11 (unless the caller set ``zero_tol``).
+    """
+
+    finite_when_found = True
+    name = "daqp"
+
+    def __init__(self, warm_start: bool = True, **options: Any):
+        # Without a zero_tol of the caller's, a failed solve is repeated cold with DAQP's
+        # own (more robust on degenerate far-target levels, less accurate) 1e-11.
+        self._fallback = None if "zero_tol" in options else {**options, "zero_tol": 1e-11}
+        options.setdefault("zero_tol", 1e-15)
+        super().__init__(**options)
+        import daqp
+
+        self._daqp = daqp
+        self.warm_start = warm_start
+        self._active: np.ndarray | None = None
+        self._shape: tuple[int, int, int] | None = None
+        self._box_size: int | None = None
+        self._box_active: np.ndarray | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._active = None
+        self._shape = None
+        self._box_size = None
+        self._box_active = None
+
+    def _solve_box(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
+                   upper: np.ndarray) -> QPResult:
+        """:meth:`solve` with box bounds only (the hot path of a weighted IK step)."""
+        n = c.shape[0]
+        if self._box_size != n:
+            self._box_size = n
+            self._box = (np.empty(n), np.empty(n), np.zeros(n, dtype=np.intc),
+                         np.zeros((0, n)), np.empty((n, n)), np.empty(n), np.empty(n),
+                         np.empty(n))
+            self._box_active = None
+        bupper, blower, sense, no_rows, scaled_H, scaled_c, excess, below = self._box
+        top = float(H.diagonal().max()) if n else 0.0
+        # One finite test for H's diagonal (a NaN in a Gram matrix shows there), c and both
+        # bounds; the bounds are copied, with infinities made DAQP's "no bound", only when
+        # they hold one.
+        check = top + float(c.dot(c)) + float(upper.sum()) - float(lower.sum())
+        if math.isfinite(check):
+            bupper, blower = upper, lower
+        else:
+            np.minimum(upper, INFINITE_BOUND, out=bupper)
+            np.maximum(lower, -INFINITE_BOUND, out=blower)
+            check = top + float(c.dot(c)) + float(bupper.sum()) - float(blower.sum())
+            if not math.isfinite(check):
+                return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
+        scale = 1.0 / top if top > 0.0 else 1.0
+        np.multiply(H, scale, out=scaled_H)
+        np.multiply(c, scale, out=scaled_c)
+        sense[:] = 0
+        if self.warm_start and self._box_active is not None:
+            sense |= self._box_active
+        started = time.perf_counter()
+        try:
+            x, _, exitflag, info = self._daqp.solve(scaled_H, scaled_c, no_rows, bupper,
+                                                    blower, sense, **self.options)
+            if exitflag <= 0 and self._fallback is not None:
+                sense[:] = 0  # the retry starts cold
+                x, _, exitflag, info = self._daqp.solve(scaled_H, scaled_c, no_rows, bupper,
+                                                        blower, sense, **self._fallback)
+        except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
+            return QPResult(None, False, 0, time.perf_counter() - started,
+                            f"daqp raised {error!r}")
+        elapsed = time.perf_counter() - started
+        if exitflag <= 0 or not math.isfinite(float(x.dot(x))):
+            self._box_active = None
+            return QPResult(None, False, int(info.get("iterations", 0)), elapsed,
+                            f"exitflag {exitflag}")
+        if self.warm_start:
+            self._box_active = (info["lam"] != 0).astype(np.intc)
+        self.previous = x
+        np.subtract(x, upper, out=excess)
+        np.maximum(excess, np.subtract(lower, x, out=below), out=excess)
+        return QPResult(x, True, int(info["iterations"]), elapsed, "solved",
+                        max(float(excess.max()), 0.0))
+
+    def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult:
+        if A is None and G is None:
+            return self._solve_box(H, c, lower, upper)
+        # The NaN check and the objective scale share one pass over H's diagonal: a NaN
+        # anywhere in the rows of a Gram matrix shows on its diagonal.
+        top = float(H.diagonal().max()) if H.size else 0.0
+        n = c.shape[0]
+        n_in = 0 if G is None else G.shape[0]
+        n_eq = 0 if A is None else A.shape[0]
+        if self._shape != (n, n_in, n_eq):
+            # Buffers for this problem size, reused by every later solve of that size.
+            total = n + n_in + n_eq
+            self._bupper, self._blower = np.empty(total), np.empty(total)
+            self._blower[n:n + n_in] = -INFINITE_BOUND
+            self._sense = np.zeros(total, dtype=np.intc)
+            self._sense_base = self._sense.copy()
+            self._sense_base[n + n_in:] = 5  # equality rows
+            self._general = np.zeros((n_in + n_eq, n))
+            self._H, self._c = np.empty((n, n)), np.empty(n)
+            self._shape = (n, n_in, n_eq)
+            self._active = None
+        bupper, blower, general = self._bupper, self._blower, self._general
+        # Infinite bounds become DAQP's large finite "no bound"; a NaN bound survives
+        # the clip and shows in the sums below.
+        np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
+        np.maximum(lower, -INFINITE_BOUND, out=blower[:n])
+        total = float(c.sum()) + float(bupper[:n].sum()) + float(blower[:n].sum())
+        # The rows' own sums (not _invalid's pass over H and c again): the hierarchy's
+        # levels below the first solve with equality rows at every step.
+        if A is not None:
+            total += float(A.sum()) + float(b.sum())
+        if G is not None:
+            total += float(G.sum()) + (math.nan if np.isnan(h).any() else 0.0)
+        invalid = not math.isfinite(top) or not math.isfinite(total)
+        if invalid:
+            return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
+        scale = 1.0 / top if top > 0.0 else 1.0
+        if n_in:
+            general[:n_in] = G
+            bupper[n:n + n_in] = h
+        if n_eq:
+            general[n_in:] = A
+            bupper[n + n_in:] = b
+            blower[n + n_in:] = b
+        sense = self._sense
+        sense[:] = self._sense_base
+        H = np.multiply(H, scale, out=self._H)
+        c = np.multiply(c, scale, out=self._c)
+        if self.warm_start and self._active is not None:
+            sense[: n + n_in] |= self._active
+        started = time.perf_counter()
+        attempts = [self.options] + ([self._fallback] if self._fallback else [])
+        try:
+            for attempt, options in enumerate(attempts):
+                if attempt:
+                    sense[:] = self._sense_base  # the retry starts cold
+                x, _, exitflag, info = self._daqp.solve(H, c, general, bupper, blower, sense,
+                                                        **options)
+                if exitflag > 0:
+                    break
+        except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
+            return self._finish(None, False, 0, started, f"daqp raised {error!r}",
+                            lower, upper, A, b, G, h)
+        if exitflag > 0 and self.warm_start:
+            self._active = (info["lam"][: n + n_in] != 0).astype(np.intc)
+        else:
+            self._active = None
+        return self._finish(x, exitflag > 0, info.get("iterations", 0), started,
+                            "solved" if exitflag > 0 else f"exitflag {exitflag}",
+                            lower, upper, A, b, G, h)

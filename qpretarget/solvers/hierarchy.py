@@ -1,0 +1,323 @@
+r"""Strict task priorities: one QP per level, the levels above kept as equality constraints.
+
+Level :math:`k` (tasks :math:`T_k`, weighted rows :math:`R_k = [W_t J_t]_{t \in T_k}`,
+errors :math:`r_k`) solves
+
+.. math::
+
+    \Delta q_k = \arg\min_{\Delta q} \| R_k \Delta q - r_k \|^2
+        + (\lambda + \mu_k) \|\Delta q\|^2
+    \quad\text{s.t.}\quad l \le \Delta q \le u,\ G \Delta q \le h,\
+    C_{<k}\, \Delta q = C_{<k}\, \Delta q_{k-1}
+
+where the rows of :math:`C_{<k}` span those of :math:`[A_c; R_1; \dots; R_{k-1}]`
+(:math:`A_c`: the hard tasks, imposed as :math:`A_c \Delta q = -\alpha e_c` at level 1).
+Because a least-squares objective is strictly convex in its task velocity
+:math:`R_j \Delta q`, the optimal set of level :math:`j` within the bounds is exactly
+:math:`\{\Delta q : R_j \Delta q = R_j \Delta q_j\}`, so each level is solved in the set of
+optimal solutions of the levels above, with the limits hard at every level: changing or
+adding a lower-level task never changes a higher level's residual (to the solver's
+tolerance). mink offers weights only; the paper's null-space method has no inequalities.
+
+DAQP takes the kept rows as they are (it drops linearly dependent equalities itself); the
+other solvers get an orthonormal basis of them from an SVD
+(:data:`SOLVERS_TAKING_DEPENDENT_EQUALITIES`). A level below the first whose solve fails
+keeps the level above's solution (counted in the result); with DAQP it is first solved
+again on a basis of the same rows (``basis_retries``).
+
+Example:
+    >>> import mink
+    >>> import numpy as np
+    >>> from qpretarget.models import load_model
+    >>> from qpretarget.solvers import solve_ik
+    >>> from qpretarget.tasks import DipTask, FingertipTask
+    >>> robot = load_model("shadow_hand")
+    >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+    >>> tip, dip = FingertipTask(robot, "index"), DipTask(robot, "index")
+    >>> goal = mink.Configuration(robot.model, robot.initial_q() + 0.05)
+    >>> tip.set_target_from_configuration(goal)
+    >>> dip.set_target(dip.position(goal) + [0.0, 0.003, 0.0])   # out of reach with the tip
+    >>> velocity = solve_hierarchy(configuration, [[tip], [dip]], 0.01, "daqp")
+    >>> tip_only = solve_ik(configuration, [tip], 0.01, "daqp", damping=1e-12)
+    >>> J = tip.compute_jacobian(configuration)
+    >>> bool(np.allclose(J @ velocity, J @ tip_only, atol=1e-8))   # the DIP leaves the tip be
+    True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import mink
+import numpy as np
+
+from ..exceptions import InvalidParameter, NoSolutionFound
+from .backend import QPBackend, QPResult, clip, guarded_solve
+from .ik_solver import cached_solver
+from .registry import make_backend
+from .rows import Equalities, row_writers, split_limits
+
+#: Solvers measured to solve equality constraints whose rows are linearly dependent (but
+#: consistent) correctly, so the hierarchy can skip reducing them to a basis.
+SOLVERS_TAKING_DEPENDENT_EQUALITIES = frozenset({"daqp"})
+
+#: Slack [rad or m] on the box bounds of the levels below the first: the bounds a higher
+#: level left active are implied by the kept equalities, and rounding then makes them look
+#: violated and dependent, which quadprog reports as infeasible. The result is clipped back
+#: into the true bounds.
+BOUND_SLACK = 1e-10
+
+
+def row_basis(rows: np.ndarray, tolerance: float) -> np.ndarray:
+    """An orthonormal basis (r, n) of the row space of ``rows`` (relative cut-off).
+
+    Example:
+        >>> row_basis(np.array([[1.0, 0.0], [2.0, 0.0]]), 1e-9).shape
+        (1, 2)
+    """
+    if rows.shape[0] == 0:
+        return rows
+    _, singular, vt = np.linalg.svd(rows, full_matrices=False)
+    rank = int(np.sum(singular > tolerance * max(singular[0], 1e-300)))
+    return vt[:rank]
+
+
+@dataclass
+class HierarchyResult:
+    """Outcome of one hierarchical solve.
+
+    Attributes:
+        x: The step of the lowest level solved (n,), or None when level 1 failed.
+        found: Whether level 1 was solved.
+        level_solutions: Each level's step, in order (a failed level repeats the one above).
+        failed_levels: Levels below the first whose solve failed (they kept the level
+            above's step).
+        basis_retries: Levels solved again on an orthonormal basis of the kept rows.
+        iterations / solve_time: Summed over the levels.
+        status: The last level's solver status.
+        primal_residual: Largest box violation of ``x`` before clipping.
+        projected: Whether any level's answer was clipped into the box by more than
+            rounding (1e-9).
+    """
+
+    x: np.ndarray | None
+    found: bool
+    level_solutions: list[np.ndarray] = field(default_factory=list)
+    failed_levels: int = 0
+    basis_retries: int = 0
+    iterations: int = 0
+    solve_time: float = 0.0
+    status: str = ""
+    primal_residual: float = float("nan")
+    projected: bool = False
+
+
+class HierarchicalIKSolver:
+    """A reusable strict hierarchy: levels of mink tasks, hard limits at every level.
+
+    Args:
+        configuration: The ``mink.Configuration`` the tasks read.
+        levels: Task lists, highest priority first.
+        limits: mink limits (None: one ``mink.ConfigurationLimit``), hard at every level.
+        constraints: Hard tasks, imposed at level 1 and kept below it.
+        solver: A solver of ``qpsolvers.available_solvers``; each level keeps a back-end
+            of its own, so that its workspace and warm start last from solve to solve.
+        damping: Tikhonov damping at every level [cost]/[rad]^2.
+        rank_tolerance: Relative singular-value cut-off of the kept rows' basis.
+        persistent / solver_options: As :class:`~qpretarget.solvers.IKSolver`.
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> from qpretarget.tasks import FingertipTask
+        >>> robot = load_model("shadow_hand")
+        >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+        >>> tip = FingertipTask(robot, "thumb")
+        >>> tip.set_target_from_configuration(configuration)
+        >>> posture = mink.PostureTask(robot.model, cost=1e-3)
+        >>> posture.set_target_from_configuration(configuration)
+        >>> solver = HierarchicalIKSolver(configuration, [[tip], [posture]])
+        >>> result = solver.compute_step(0.01)
+        >>> result.found, len(result.level_solutions)
+        (True, 2)
+    """
+
+    def __init__(self, configuration: mink.Configuration, levels: Sequence[Sequence[Any]],
+                 limits: Sequence[Any] | None = None,
+                 constraints: Sequence[Any] | None = None, solver: str = "daqp",
+                 damping: float = 1e-12, rank_tolerance: float = 1e-9,
+                 persistent: bool = True, solver_options: dict[str, Any] | None = None):
+        if not levels or any(len(level) == 0 for level in levels):
+            raise InvalidParameter("levels must be a non-empty list of non-empty task lists.")
+        if not (np.isfinite(rank_tolerance) and rank_tolerance > 0):
+            raise InvalidParameter(f"rank_tolerance must be > 0, got {rank_tolerance}.")
+        self.configuration = configuration
+        self.levels = [list(level) for level in levels]
+        self.limits = None if limits is None else list(limits)
+        self.constraints = list(constraints or [])
+        self.solver = solver
+        self.damping = float(damping)
+        self.rank_tolerance = float(rank_tolerance)
+        self._backend_args = (solver, persistent, dict(solver_options or {}))
+        self.backends: list[QPBackend] = [make_backend(solver, persistent=persistent,
+                                                       **self._backend_args[2])
+                                          for _ in self.levels]
+        self._box, self._inequalities = split_limits(self.limits, configuration)
+        self._equalities = Equalities(self.constraints, configuration)
+        nv = configuration.model.nv
+        writers = [row_writers(level, configuration) for level in self.levels]
+        counts = [sum(writer.rows for writer in level) for level in writers]
+        # Every level's rows in one buffer, one level after the other, so that the kept
+        # rows of a level are a slice of it, not a new stack.
+        # The last column holds the negated errors: one product per level gives H and c.
+        self._stacked = np.zeros((sum(counts), nv + 1))
+        self._rows, self._errors = self._stacked[:, :nv], self._stacked[:, nv]
+        self._levels = []
+        start = 0
+        for level_writers, count in zip(writers, counts, strict=True):
+            slices, offset = [], start
+            for writer in level_writers:
+                slices.append((writer.write, self._rows[offset:offset + writer.rows],
+                               self._errors[offset:offset + writer.rows]))
+                offset += writer.rows
+            self._levels.append((slices, start, start + count))
+            start += count
+        self._gram = np.zeros((len(self.levels), nv + 1, nv + 1))
+        self.lower, self.upper = self._box.lower, self._box.upper
+        self._reduce = solver not in SOLVERS_TAKING_DEPENDENT_EQUALITIES
+        self.last_result: HierarchyResult | None = None
+
+    def reset(self) -> None:
+        """Drop every level's workspace and warm start."""
+        for backend in self.backends:
+            backend.reset()
+
+    def _level_objective(self, level: int) -> tuple[np.ndarray, np.ndarray]:
+        slices, start, stop = self._levels[level]
+        lm_term = 0.0
+        for write, rows, errors in slices:
+            lm_term += write(rows, errors)
+        errors = self._errors[start:stop]
+        np.negative(errors, out=errors)
+        stacked = self._stacked[start:stop]
+        gram = np.matmul(stacked.T, stacked, out=self._gram[level])
+        nv = gram.shape[0] - 1
+        gram.reshape(-1)[: nv * (nv + 2): nv + 2] += self.damping + lm_term
+        return gram[:nv, :nv], gram[:nv, nv]
+
+    def compute_step(self, dt: float) -> HierarchyResult:
+        """Solve the levels in turn at the configuration; never raises on a failed solve."""
+        lower, upper = self._box.compute(dt)
+        G, h = self._inequalities.compute(dt)
+        A_hard, b_hard = self._equalities.compute()
+        nv = self.configuration.model.nv
+        result = HierarchyResult(None, False)
+        solution = np.zeros(nv)
+        kept = None if A_hard is None else A_hard
+        for level in range(len(self.levels)):
+            H, c = self._level_objective(level)
+            _, start, stop = self._levels[level]
+            if level == 0:
+                A, b = A_hard, b_hard
+            else:
+                A = kept
+                b = A @ solution
+            candidate = self._solve_level(level, H, c, lower, upper, A, b, G, h, result)
+            if candidate is None:
+                if level == 0:
+                    self.last_result = result
+                    return result
+                result.failed_levels += 1
+            else:
+                excess = float(np.maximum(candidate - upper, lower - candidate).max())
+                if level == 0:
+                    result.primal_residual = max(excess, 0.0)
+                if excess > 1e-9:
+                    result.projected = True
+                solution = clip(candidate, lower, upper, out=candidate)
+            result.level_solutions.append(solution.copy())
+            if level == 0:
+                result.found = True
+            if level == len(self.levels) - 1:
+                break  # no level below needs this one's optimum as a constraint
+            rows = self._rows[start:stop]
+            if self._reduce:
+                stacked = rows if kept is None else np.vstack([kept, rows])
+                kept = row_basis(stacked, self.rank_tolerance)
+                if kept.shape[0] >= nv:
+                    break  # no freedom left for the levels below
+            elif A_hard is None:
+                kept = self._rows[:stop]
+            else:
+                kept = np.vstack([A_hard, self._rows[:stop]])
+        result.x = solution
+        self.last_result = result
+        return result
+
+    def _solve_level(self, level: int, H, c, lower, upper, A, b, G, h,
+                     result: HierarchyResult) -> np.ndarray | None:
+        """One level's step, or None when it fails (after a retry on a basis with DAQP)."""
+        slack = BOUND_SLACK if level else 0.0
+        backend = self.backends[level]
+        low, high = (lower - slack, upper + slack) if slack else (lower, upper)
+        outcome: QPResult = guarded_solve(backend, H, c, low, high, A, b, G, h)
+        result.iterations += outcome.iterations
+        result.solve_time += outcome.solve_time
+        result.status = outcome.status
+        if outcome.found:
+            return outcome.x
+        if level and not self._reduce:
+            # DAQP takes dependent equality rows, but now and then (measured: 3 in 1,500
+            # steps on the real stream) calls them infeasible together with the bounds
+            # they make active. A basis of the same rows is exact.
+            result.basis_retries += 1
+            basis = row_basis(A, self.rank_tolerance)
+            outcome = guarded_solve(backend, H, c, low, high, basis,
+                                    basis @ result.level_solutions[-1], G, h)
+            result.iterations += outcome.iterations
+            result.solve_time += outcome.solve_time
+            result.status = outcome.status
+            if outcome.found:
+                return outcome.x
+        return None
+
+    def solve(self, dt: float) -> np.ndarray:
+        """The velocity of the lowest level solved, :math:`\\Delta q / dt` (nv,).
+
+        Raises:
+            NoSolutionFound: When level 1 has no solution.
+        """
+        result = self.compute_step(dt)
+        if not result.found:
+            raise NoSolutionFound(self.solver, result)
+        return result.x / dt
+
+
+def solve_hierarchy(configuration: mink.Configuration, levels: Sequence[Sequence[Any]],
+                    dt: float, solver: str, damping: float = 1e-12,
+                    limits: Sequence[Any] | None = None,
+                    constraints: Sequence[Any] | None = None, **kwargs: Any) -> np.ndarray:
+    """Strict priorities over ``levels`` (lists of mink tasks), hard limits at every level.
+
+    The arguments are :func:`~qpretarget.solvers.solve_ik`'s, with ``levels`` for
+    ``tasks``; the :class:`HierarchicalIKSolver` behind it is kept between calls with the
+    same objects. Returns the velocity :math:`\\Delta q / dt`.
+
+    Raises:
+        NoSolutionFound: When level 1 has no solution.
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+        >>> posture = mink.PostureTask(robot.model, cost=1.0)
+        >>> posture.set_target(robot.initial_q())
+        >>> solve_hierarchy(configuration, [[posture]], 0.01, "daqp").shape
+        (24,)
+    """
+    built = cached_solver(HierarchicalIKSolver, configuration, levels, limits, constraints,
+                          solver, damping, **kwargs)
+    return built.solve(dt)

@@ -1,0 +1,343 @@
+r"""How tasks and limits feed a QP: each writes its part into buffers the solver owns.
+
+A task contributes mink's weighted residual, rows :math:`W J` and errors
+:math:`-\alpha W e` (plus a Levenberg-Marquardt term :math:`\mu \|\alpha W e\|^2` on
+:math:`H`'s diagonal); the solver stacks the rows of all tasks and forms
+:math:`H = R^T R` and :math:`c = -R^T r` with one product each, as ``mink.solve_ik`` does.
+Where a task type has a fast route, its rows are written into a slice of one preallocated
+buffer at every solve, reading the task's parameters then (so edits between solves count):
+
+* runs of :class:`~qpretarget.tasks.KeypointPositionTask` (one frame, one robot): all
+  rows in one pass (:class:`~qpretarget.tasks.keypoint_position_task.KeypointRowWriter`);
+* tasks with a ``qp_rows_into(configuration, rows, errors)`` method and a fixed ``k``
+  (:class:`~qpretarget.tasks.PalmPoseTask`);
+* ``mink.PostureTask`` on a model of hinge and slide joints: :math:`W = \mathrm{diag}(w)`.
+
+Any other mink task falls back to its own ``compute_qp_residual`` (rows copied into the
+buffer) or, where it has none, ``compute_qp_objective`` (added to :math:`H` and :math:`c`).
+
+Limits: ``mink.ConfigurationLimit``, ``mink.VelocityLimit`` and
+:class:`~qpretarget.limits.JointPositionBoxLimit` become box bounds on :math:`\Delta q` (the
+same feasible set as their rows :math:`G \Delta q \le h`); any other limit gives its own
+``compute_qp_inequalities``.
+
+Example:
+    >>> import mink
+    >>> from qpretarget.models import load_model
+    >>> robot = load_model("shadow_hand")
+    >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+    >>> posture = mink.PostureTask(robot.model, cost=1e-2)
+    >>> posture.set_target_from_configuration(configuration)
+    >>> [type(w).__name__ for w in row_writers([posture], configuration)]
+    ['PostureRowWriter']
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import mink
+import mujoco
+import numpy as np
+from mink.tasks import BaseTask
+
+from ..exceptions import InvalidTaskDefinition
+from ..limits.joint_position_box import JointPositionBoxLimit
+from ..tasks.keypoint_position_task import KeypointPositionTask, KeypointRowWriter
+
+_ONE_DOF = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+
+
+def _hinges_and_slides_only(model: mujoco.MjModel) -> bool:
+    return all(int(kind) in _ONE_DOF for kind in model.jnt_type)
+
+
+class RowWriter:
+    """Writes a fixed number of weighted rows (:attr:`rows`) at each solve.
+
+    Subclasses implement :meth:`write`; :attr:`tasks` are the tasks it stands for.
+    """
+
+    rows: int = 0
+    tasks: Sequence[Any] = ()
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        """Write rows (self.rows, nv) and errors (self.rows,); return the LM term."""
+        raise NotImplementedError
+
+
+class OwnRowsWriter(RowWriter):
+    """A task with its own ``qp_rows_into(configuration, rows, errors)`` and a fixed ``k``."""
+
+    def __init__(self, task: Any, configuration: mink.Configuration):
+        self.tasks, self.task, self.configuration = [task], task, configuration
+        self.rows = int(task.k)
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        return self.task.qp_rows_into(self.configuration, rows, errors)
+
+
+class PostureRowWriter(RowWriter):
+    r"""``mink.PostureTask`` on hinge and slide joints: :math:`e = q - q^*`, :math:`J = I`.
+
+    Its rows are :math:`\mathrm{diag}(w)`: only the diagonal is written (the rest of the
+    slice stays zero), so the task costs :math:`n_v` numbers a solve, not :math:`n_v^2`.
+    """
+
+    def __init__(self, task: mink.PostureTask, configuration: mink.Configuration):
+        self.tasks, self.task, self.configuration = [task], task, configuration
+        self.rows = int(configuration.model.nv)
+        self._error = np.zeros(self.rows)
+        self._diagonal = np.arange(self.rows)
+        self._slice: np.ndarray | None = None
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        task = self.task
+        if task.target_q is None:
+            task.compute_error(self.configuration)  # raises mink's TargetNotSet
+        if rows is not self._slice:
+            rows[:] = 0.0
+            self._slice = rows
+        cost = task.cost
+        rows[self._diagonal, self._diagonal] = cost
+        weighted = np.subtract(task.target_q, self.configuration.data.qpos, out=self._error)
+        weighted *= cost
+        weighted *= task.gain
+        errors[:] = weighted
+        return task.lm_damping * float(weighted.dot(weighted))
+
+
+class ResidualRowWriter(RowWriter):
+    """Any mink task with a fixed ``k``: its own ``compute_qp_residual`` copied in."""
+
+    def __init__(self, task: mink.Task, configuration: mink.Configuration):
+        self.tasks, self.task, self.configuration = [task], task, configuration
+        self.rows = int(task.k)
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        weighted_jacobian, weighted_error, lm_term = self.task.compute_qp_residual(
+            self.configuration)
+        rows[:] = weighted_jacobian
+        errors[:] = weighted_error
+        return float(lm_term)
+
+
+class KeypointRows(RowWriter):
+    """A run of keypoint tasks of one frame and robot (see ``KeypointRowWriter``)."""
+
+    def __init__(self, tasks: Sequence[KeypointPositionTask],
+                 configuration: mink.Configuration):
+        self.tasks = list(tasks)
+        self.writer = KeypointRowWriter(self.tasks, configuration)
+        self.rows = self.writer.rows
+        self.write = self.writer.write  # type: ignore[method-assign]
+
+
+class DenseTask:
+    """A task with neither rows nor ``k``: its ``compute_qp_objective`` is added densely."""
+
+    def __init__(self, task: BaseTask, configuration: mink.Configuration):
+        self.tasks, self.task, self.configuration = [task], task, configuration
+
+    def add_to(self, H: np.ndarray, c: np.ndarray) -> None:
+        """Add the task's (H, c) to the problem's."""
+        objective = self.task.compute_qp_objective(self.configuration)
+        H += objective.H
+        c += objective.c
+
+
+def _keypoint_run_key(task: Any) -> tuple | None:
+    if isinstance(task, KeypointPositionTask):
+        return (id(task.robot.model), task.frame)
+    return None
+
+
+def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
+                dense: list[DenseTask] | None = None) -> list[RowWriter]:
+    """The row writers of ``tasks`` in order, runs of keypoint tasks merged into one.
+
+    Tasks that can only give a dense objective are appended to ``dense`` when it is a list,
+    and refused otherwise (a strict hierarchy needs rows).
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> from qpretarget.tasks import FingertipTask
+        >>> robot = load_model("shadow_hand")
+        >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+        >>> tips = [FingertipTask(robot, finger) for finger in ("thumb", "index")]
+        >>> [writer.rows for writer in row_writers(tips, configuration)]
+        [6]
+    """
+    model = configuration.model
+    writers: list[RowWriter] = []
+    run: list[KeypointPositionTask] = []
+
+    def close_run() -> None:
+        if run:
+            writers.append(KeypointRows(list(run), configuration))
+            run.clear()
+
+    for task in tasks:
+        key = _keypoint_run_key(task)
+        # A task listed twice starts a new run: a task's record lives in one block row.
+        if key is not None and (not run or (_keypoint_run_key(run[0]) == key
+                                             and not any(task is other for other in run))):
+            run.append(task)
+            continue
+        close_run()
+        if key is not None:
+            run.append(task)
+        elif (type(task) is mink.PostureTask and task._v_ids is None
+              and _hinges_and_slides_only(model)):
+            writers.append(PostureRowWriter(task, configuration))
+        elif hasattr(task, "qp_rows_into") and isinstance(getattr(task, "k", None), int):
+            writers.append(OwnRowsWriter(task, configuration))
+        elif isinstance(task, mink.Task) and isinstance(getattr(task, "k", None), int):
+            writers.append(ResidualRowWriter(task, configuration))
+        elif isinstance(task, BaseTask):
+            if dense is None:
+                raise InvalidTaskDefinition(
+                    f"{type(task).__name__} gives no weighted rows (no `k` and "
+                    "compute_qp_residual), and a strict hierarchy needs rows; give it a `k` "
+                    "attribute, or solve it with qpretarget.solve_ik.")
+            dense.append(DenseTask(task, configuration))
+        else:
+            raise InvalidTaskDefinition(
+                f"{task!r} is not a mink task; tasks must derive from mink.Task or "
+                "mink.tasks.BaseTask.")
+    close_run()
+    return writers
+
+
+class BoxBounds:
+    r"""Box bounds :math:`l \le \Delta q \le u` from the limits that have that form.
+
+    ``mink.ConfigurationLimit`` (hinge and slide joints) gives
+    :math:`\gamma (q_{min} - q) \le \Delta q \le \gamma (q_{max} - q)` on its limited dofs,
+    ``mink.VelocityLimit`` :math:`|\Delta q| \le v_{max} dt` on its dofs, and
+    :class:`~qpretarget.limits.JointPositionBoxLimit` its own :meth:`bounds`. Several boxes
+    intersect. The limits' attributes (``gain``, ``lower``, ``upper``, ``limit``) are read at
+    every call.
+    """
+
+    def __init__(self, limits: Sequence[Any], configuration: mink.Configuration):
+        self.limits = list(limits)
+        self.configuration = configuration
+        nv = configuration.model.nv
+        self.lower, self.upper = np.empty(nv), np.empty(nv)
+        self._scratch = np.empty(nv)
+
+    @staticmethod
+    def takes(limit: Any, model: mujoco.MjModel) -> bool:
+        """Whether ``limit`` is one of the box-shaped limits, on a model it supports."""
+        if type(limit) is mink.ConfigurationLimit:
+            return len(limit._ball_qposadr) == 0 and _hinges_and_slides_only(model)
+        return type(limit) is mink.VelocityLimit or isinstance(limit, JointPositionBoxLimit)
+
+    def compute(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The intersected bounds (two buffers, overwritten by the next call)."""
+        lower, upper, scratch = self.lower, self.upper, self._scratch
+        nv = lower.shape[0]
+        q = self.configuration.data.qpos
+        first = True
+        for limit in self.limits:
+            if type(limit) is mink.ConfigurationLimit and limit.indices.size == nv:
+                # Every dof limited (the common case): no index lists to gather through.
+                for bound, out, pick in ((limit.lower, lower, np.maximum),
+                                         (limit.upper, upper, np.minimum)):
+                    target = out if first else scratch
+                    np.subtract(bound, q, out=target)
+                    target *= limit.gain
+                    if not first:
+                        pick(out, scratch, out=out)
+                first = False
+                continue
+            if first:
+                lower[:] = -np.inf
+                upper[:] = np.inf
+                first = False
+            if type(limit) is mink.ConfigurationLimit:
+                indices = limit.indices
+                if indices.size == 0:
+                    continue
+                np.subtract(limit.lower, q, out=scratch)
+                scratch *= limit.gain
+                lower[indices] = np.maximum(lower[indices], scratch[indices])
+                np.subtract(limit.upper, q, out=scratch)
+                scratch *= limit.gain
+                upper[indices] = np.minimum(upper[indices], scratch[indices])
+            elif type(limit) is mink.VelocityLimit:
+                if limit.projection_matrix is None:
+                    continue
+                step = dt * limit.limit
+                lower[limit.indices] = np.maximum(lower[limit.indices], -step)
+                upper[limit.indices] = np.minimum(upper[limit.indices], step)
+            else:
+                box_lower, box_upper = limit.bounds(self.configuration, dt)
+                np.maximum(lower, box_lower, out=lower)
+                np.minimum(upper, box_upper, out=upper)
+        if first:
+            lower[:] = -np.inf
+            upper[:] = np.inf
+        return lower, upper
+
+
+class Inequalities:
+    """The rows :math:`G \\Delta q \\le h` of every other limit, stacked at each call."""
+
+    def __init__(self, limits: Sequence[Any], configuration: mink.Configuration):
+        self.limits = list(limits)
+        self.configuration = configuration
+
+    def compute(self, dt: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(G, h)``, or ``(None, None)`` when no limit is active."""
+        rows, values = [], []
+        for limit in self.limits:
+            inequality = limit.compute_qp_inequalities(self.configuration, dt)
+            if not inequality.inactive:
+                rows.append(inequality.G)
+                values.append(inequality.h)
+        if not rows:
+            return None, None
+        return np.vstack(rows), np.concatenate(values)
+
+
+class Equalities:
+    r"""Hard tasks (mink's ``constraints=``): :math:`J \Delta q = -\alpha e`, unweighted."""
+
+    def __init__(self, tasks: Sequence[Any], configuration: mink.Configuration):
+        self.tasks = list(tasks)
+        self.configuration = configuration
+
+    def compute(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(A, b)``, or ``(None, None)`` without hard tasks."""
+        if not self.tasks:
+            return None, None
+        configuration = self.configuration
+        A = np.vstack([task.compute_jacobian(configuration) for task in self.tasks])
+        b = np.concatenate([-task.gain * task.compute_error(configuration)
+                            for task in self.tasks])
+        return A, b
+
+
+def split_limits(limits: Sequence[Any] | None, configuration: mink.Configuration
+                 ) -> tuple[BoxBounds, Inequalities]:
+    """Box-shaped limits and the others; ``None`` means mink's default, one
+    ``mink.ConfigurationLimit``.
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> configuration = mink.Configuration(load_model("shadow_hand").model)
+        >>> box, others = split_limits(None, configuration)
+        >>> len(box.limits), len(others.limits)
+        (1, 0)
+    """
+    if limits is None:
+        limits = [mink.ConfigurationLimit(configuration.model)]
+    model = configuration.model
+    box = [limit for limit in limits if BoxBounds.takes(limit, model)]
+    others = [limit for limit in limits if not BoxBounds.takes(limit, model)]
+    return BoxBounds(box, configuration), Inequalities(others, configuration)
