@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 
 from qpretarget import Retargeter
-from qpretarget.control import installed_solvers
 from qpretarget.metrics import summarize
+from qpretarget.solvers import installed_solvers
 from qpretarget.synth import fast_trajectory, sample_hpe
 
 

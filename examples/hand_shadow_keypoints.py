@@ -22,7 +22,9 @@ from qpretarget.synth import sample_hpe, slow_trajectory
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("input", nargs="?", help="keypoint file (see qpretarget retarget)")
-    parser.add_argument("--controller", default="clik-prioritized")
+    parser.add_argument("--controller", default="qp-weighted",
+                        help="qp-weighted (the default everywhere), or the paper's baseline "
+                        "clik-prioritized, ...")
     parser.add_argument("--headless", action="store_true", help="no viewer")
     args = parser.parse_args()
 

@@ -44,7 +44,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from .exceptions import InputFileNotFound, InvalidInputFile, InvalidParameter
+from .exceptions import InputFileNotFound, InvalidInputFile, InvalidKeypointMap, InvalidParameter
 from .tasks.coupling_law import CouplingLaw, LinearCouplingLaw, PolynomialCouplingLaw
 
 ConfigType = TypeVar("ConfigType", bound="Config")
@@ -309,7 +309,10 @@ class _KeypointMap(_Check):
             return keypoint_map_to_dict(value)
         if isinstance(value, Mapping):
             data = _json_value(name, value)
-            KeypointMap.from_dict(data)  # the map's own checks
+            try:
+                KeypointMap.from_dict(data)  # the map's own checks
+            except InvalidKeypointMap as error:
+                raise InvalidKeypointMap(f"{{option}}: {error}", parameter=name) from None
             return data
         raise _fail(name, "null, a shipped map's name, a JSON file or the map as a dict",
                     value)

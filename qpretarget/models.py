@@ -291,6 +291,17 @@ class RobotModel:
         return int(self.model.nq)
 
     @property
+    def has_equalities(self) -> bool:
+        """Whether the model has equality constraints (kinematics then needs
+        ``mj_makeConstraint`` for their Jacobians, as ``mink.Configuration.update`` does).
+
+        Example:
+            >>> load_model("shadow_hand").has_equalities
+            False
+        """
+        return self.model.neq > 0
+
+    @property
     def finger_joint_columns(self) -> np.ndarray:
         """The qpos indices of every finger joint, sorted (not the wrist, not the arm).
 

@@ -299,3 +299,220 @@ def _compile_like_a_checker(out, folder):
     finally:
         os.chdir(here)
     return model, data
+
+
+# --- configuration as data: --config, and what each option reaches ---------------------------
+
+
+def _settings(path) -> dict:
+    with np.load(path) as data:
+        return json.loads(str(data["settings"]))
+
+
+def _q(path) -> np.ndarray:
+    with np.load(path) as data:
+        return data["q"]
+
+
+def test_a_runs_settings_fed_back_through_config_reproduce_its_q_exactly(tmp_path,
+                                                                         keypoint_file):
+    first = tmp_path / "first.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(first), "--quiet",
+                 "--controller", "qp-hierarchy", "--solver", "quadprog", "--iterations", "2",
+                 "--alpha", "0.3", "--coupling", "hard"]) == 0
+    config = _settings(first)["config"]
+    assert config["controller"] == "qp-hierarchy" and config["alpha"] == 0.3
+    assert config["controller_config"]["solver"] == "quadprog"
+    assert config["controller_config"]["iterations"] == 2
+    assert config["controller_config"]["coupling"] == "hard"
+    saved = tmp_path / "config.json"
+    saved.write_text(json.dumps(config))
+    again = tmp_path / "again.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(again), "--quiet",
+                 "--config", str(saved)]) == 0
+    assert _settings(again)["config"] == config
+    assert np.array_equal(_q(again), _q(first))
+
+
+def test_a_whole_settings_file_brings_its_hpe_rate_and_one_euro_settings(tmp_path,
+                                                                        keypoint_file):
+    first = tmp_path / "first.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(first), "--quiet",
+                 "--hpe-rate", "10", "--filter", "one-euro", "--beta", "7",
+                 "--controller", "qp-weighted", "--iterations", "2"]) == 0
+    settings = _settings(first)
+    saved = tmp_path / "settings.json"
+    saved.write_text(json.dumps(settings))
+    again = tmp_path / "again.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(again), "--quiet",
+                 "--config", str(saved)]) == 0
+    repeated = _settings(again)
+    assert repeated["hpe_rate"] == 10.0 and repeated["config"] == settings["config"]
+    assert repeated["config"]["filter_params"]["beta"] == 7.0
+    assert np.array_equal(_q(again), _q(first))
+
+
+def test_flags_given_override_the_config_files_values(tmp_path, keypoint_file):
+    from qpretarget.config import RetargeterConfig
+
+    saved = RetargeterConfig(model="shadow_hand", controller="qp-hierarchy", alpha=0.5,
+                             controller_config={"iterations": 4, "rank_tolerance": 1e-8},
+                             ).save(tmp_path / "config.json")
+    out = tmp_path / "out.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--config",
+                 str(saved), "--alpha", "0.25", "--controller", "qp-weighted",
+                 "--solver", "quadprog"]) == 0
+    config = _settings(out)["config"]
+    assert config["model"] == "shadow_hand"                     # from the file
+    assert config["alpha"] == 0.25                              # the flag's
+    assert config["controller"] == "qp-weighted"                # the flag's
+    # The QP settings the two controllers share stay; the hierarchy's own goes.
+    assert config["controller_config"]["iterations"] == 4
+    assert config["controller_config"]["solver"] == "quadprog"
+    assert "rank_tolerance" not in config["controller_config"]
+    # The baseline one flag away: its own defaults, not a QP gain.
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--config",
+                 str(saved), "--controller", "clik-prioritized"]) == 0
+    assert _settings(out)["config"]["controller_config"]["gain"] == 20.0
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, ["--config", "no such file"]),
+    ("{not json", ["--config", "not JSON"]),
+    ('{"alhpa": 0.3}', ["--config", "alhpa", "alpha", "control_rate"]),
+    ('{"controller_config": {"iterations": 0}}', ["--config", "iterations must be"]),
+])
+def test_a_bad_config_file_is_reported_with_its_name(content, words, tmp_path, capsys,
+                                                     keypoint_file):
+    path = tmp_path / "config.json"
+    if content is not None:
+        path.write_text(content)
+    err = _error_of(["retarget", str(keypoint_file), "-o", str(tmp_path / "o.npz"),
+                     "--config", str(path)], capsys)
+    for word in words:
+        assert word in err
+    assert "Traceback" not in err
+
+
+def test_demo_retarget_and_retargeter_share_their_defaults(tmp_path, capsys, keypoint_file):
+    from qpretarget import Retargeter
+
+    out = tmp_path / "out.npz"
+    assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet"]) == 0
+    retarget = _settings(out)["config"]
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--duration", "0.5"]) == 0
+    demo = _settings(tmp_path / "demo" / "results.npz")["config"]
+    library = Retargeter().config.to_dict()
+    assert retarget == demo == library
+    assert (library["model"], library["controller"]) == ("shadow_ur10", "qp-weighted")
+    assert library["controller_config"]["solver"] == "daqp"
+
+
+def test_demo_prints_the_baseline_and_the_qp_controller_side_by_side(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--duration", "1"]) == 0
+    printed = capsys.readouterr().out
+    table = printed[printed.index("side by side"):].splitlines()
+    assert "fingertips" in table[1] and "step p99" in table[1] and "violations" in table[1]
+    rows = {line.split()[0]: line.split()[1:] for line in table[3:5]}
+    assert list(rows) == ["clik-prioritized", "qp-weighted"]
+    for cells in rows.values():
+        assert len(cells) == 7 and cells[-1] == "0"        # no limit violations
+        assert all(np.isfinite(float(cell)) for cell in cells)
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["controller"] == "qp-weighted"
+    assert summary["comparison"]["controller"] == "clik-prioritized"
+    # The baseline one flag away: the QP controller is then the one beside it.
+    assert main(["demo", "--out", str(tmp_path / "clik"), "--duration", "1",
+                 "--controller", "clik-prioritized"]) == 0
+    printed = capsys.readouterr().out
+    assert "clik-prioritized" in printed and "qp-weighted" in printed
+
+
+def _help_texts(parser):
+    """(command, option, help as shown) of every option of every (sub)command."""
+    import argparse
+
+    stack = [("qpretarget", parser)]
+    while stack:
+        name, current = stack.pop()
+        formatter = current._get_formatter()
+        for action in current._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend((f"{name} {key}", sub) for key, sub in action.choices.items())
+                continue
+            yield name, action, formatter._get_help_string(action) % dict(
+                vars(action), prog=current.prog)
+
+
+def test_help_shows_every_default():
+    import argparse
+
+    from qpretarget.apps.cli import build_parser
+
+    parser = build_parser()
+    checked = 0
+    for command, action, text in _help_texts(parser):
+        if (not action.option_strings or action.required
+                or isinstance(action, (argparse._HelpAction, argparse._VersionAction,
+                                       argparse._StoreTrueAction))):
+            continue
+        checked += 1
+        assert "default" in text, f"{command} {action.option_strings[0]}: {text!r}"
+    assert checked > 40
+    texts = {(command, action.dest): text for command, action, text in _help_texts(parser)}
+    assert "(default: shadow_ur10)" in texts[("qpretarget retarget", "model")]
+    assert "(default: shadow_ur10)" in texts[("qpretarget demo", "model")]
+    assert "(default: qp-weighted" in texts[("qpretarget retarget", "controller")]
+    assert "(default: daqp)" in texts[("qpretarget demo", "solver")]
+
+
+@pytest.fixture(scope="module")
+def qp_option_runs(tmp_path_factory):
+    """One retarget run on shadow_hand per QP option, and one without: (q, config, summary)."""
+    folder = tmp_path_factory.mktemp("qp-options")
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=1.5), rate=30.0)
+    source = write_keypoints(folder / "input.npz", KeypointSequence(hpe_t, frames))
+    runs = {}
+    for name, extra in (("default", []), ("coupling", ["--coupling", "hard"]),
+                        ("iterations", ["--iterations", "3"]), ("solver", ["--solver", "osqp"]),
+                        ("point_frame", ["--point-frame", "world"])):
+        out, summary = folder / f"{name}.npz", folder / f"{name}.json"
+        assert main(["retarget", str(source), "-o", str(out), "--model", "shadow_hand",
+                     "--quiet", "--json", str(summary), *extra]) == 0
+        runs[name] = (_q(out), _settings(out)["config"]["controller_config"],
+                      json.loads(summary.read_text()))
+    return runs
+
+
+def test_each_qp_option_of_retarget_reaches_the_controller(qp_option_runs, load_robot):
+    """--coupling, --iterations, --solver and --point-frame each change the recorded
+    configuration and the motion. Measured (1.5 s, 30 Hz, shadow_hand): |J1 - J2| 0.61 rad
+    free, 2e-16 hard; tips 0.50 mm at one iteration, 0.11 mm at three; OSQP 2.4e-8 rad
+    from DAQP; the wrist still in the hand frame, 0.097 rad turned in the world frame."""
+    from qpretarget.tasks import fixed_tendon_pairs
+
+    robot = load_robot("shadow_hand")
+    q0, config0, summary0 = qp_option_runs["default"]
+    assert (config0["solver"], config0["iterations"], config0["coupling"],
+            config0["point_frame"]) == ("daqp", 1, None, "hand")
+    names = list(robot.joint_names)
+    pairs = [(names.index(j1), names.index(j2)) for _, j1, j2 in fixed_tendon_pairs(robot.model)]
+
+    def coupling_gap(q):
+        return max(float(np.abs(q[:, j1] - q[:, j2]).max()) for j1, j2 in pairs)
+
+    q, config, _ = qp_option_runs["coupling"]
+    assert config["coupling"] == "hard"
+    assert coupling_gap(q) <= 1e-6 < 0.1 < coupling_gap(q0)
+    q, config, summary = qp_option_runs["iterations"]
+    assert config["iterations"] == 3
+    assert summary["fingertips_mm"] < 0.5 * summary0["fingertips_mm"]
+    q, config, _ = qp_option_runs["solver"]
+    assert config["solver"] == "osqp"
+    assert 0.0 < float(np.abs(q - q0).max()) < 1e-4      # the same QP, another solver
+    q, config, _ = qp_option_runs["point_frame"]
+    assert config["point_frame"] == "world"
+    wrist = robot.arm_qpos
+    home = robot.initial_q()[wrist]
+    assert float(np.abs(q0[:, wrist] - home).max()) == 0.0     # hand frame: the wrist rests
+    assert float(np.abs(q[:, wrist] - home).max()) > 0.02      # world frame: it helps

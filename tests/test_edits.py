@@ -6,7 +6,7 @@ task's target, cost, gain and damping at every solve. For each task type and eac
 the step after the edit is compared with
 
 * the step of a solver built from scratch on a task that had the new value from the start
-  (the same to 1e-12 relative; measured bit-identical or within 2e-16), and
+  (the same to 1e-11 relative; measured bit-identical or within 1.2e-12), and
 * the step before the edit (it must differ: else the comparison shows nothing).
 
 An in-place write into ``task.cost`` may instead be refused loudly (the point tasks hand
@@ -45,10 +45,11 @@ from qpretarget.tasks import (
 DT = 0.01
 SOLVER = "daqp"
 #: Bound on |after the edit - fresh| / max|fresh|. Measured: 0 (bit-identical) for most
-#: edits; at most 1.1e-13 where DAQP starts from the unedited problem's active set (a
-#: different pivot order on an H of condition ~1e10), 8e-16 in the hierarchy, 6.5e-16
-#: for CLIK.
-SAME = 1e-12
+#: edits; at most 1.2e-12 where DAQP's kept workspace starts from the unedited problem's
+#: active set while the fresh solver starts cold (a different pivot order on an H of
+#: condition ~1e10), 8e-16 in the hierarchy, 6.5e-16 for CLIK. 1e-11 leaves a margin
+#: of 8 and stays 1e5 below DIFFERENT.
+SAME = 1e-11
 #: Bound below which "the edit changed the step" would not count. Measured: every edit
 #: moves the step by at least 1.8e-3 of its size, but the soft coupling's gain (1.2e-5:
 #: one step has left it little error to act on); 1e-6 is 1e7 above SAME's rounding.

@@ -1,8 +1,14 @@
-"""The README's library example runs as written."""
+"""The README's examples run as written: the library's ten lines, and the --config round
+trip of the command line."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
+import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,14 +19,46 @@ from qpretarget.synth import sample_hpe, slow_trajectory
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_readme_python_example_runs(tmp_path, monkeypatch):
+def readme_blocks(language: str) -> list[str]:
     text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    return re.findall(rf"```{language}\n(.*?)```", text, flags=re.S)
+
+
+def test_readme_python_example_runs_and_prints_the_fingertip_error(tmp_path, monkeypatch):
+    blocks = readme_blocks("python")
     assert blocks, "the README lost its library example"
+    example = blocks[0]
+    assert len(example.strip().splitlines()) <= 10
     hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=30.0)
     monkeypatch.chdir(tmp_path)
     write_keypoints("hand_landmarks.npz", KeypointSequence(hpe_t, frames))
     namespace: dict = {}
-    exec(compile(blocks[0], "README.md", "exec"), namespace)
-    assert namespace["q"].shape == (30,)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(example, "README.md", "exec"), namespace)
+    assert namespace["q"].shape == (30,)                  # shadow_ur10, the default
     assert np.all(np.isfinite(namespace["q"]))
+    match = re.fullmatch(r"fingertip error (\d+\.\d+) mm\n", printed.getvalue())
+    assert match, printed.getvalue()
+    # qp-weighted on a slow hand, 3 steps a reading: well under a millimetre (measured
+    # 0.06 mm); the paper's baseline scores 0.70 mm here.
+    assert float(match.group(1)) < 0.5
+
+
+def test_readme_config_round_trip_gives_the_same_q(tmp_path):
+    """The README's three commands: a run, its settings to run.json, the run again."""
+    block = next(block for block in readme_blocks("bash") if "--config run.json" in block)
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=30.0)
+    write_keypoints(tmp_path / "in.npz", KeypointSequence(hpe_t, frames))
+    for line in block.strip().splitlines():
+        words = shlex.split(line.split("   #")[0])
+        if words[0] == "qpretarget":
+            words = [sys.executable, "-m", "qpretarget", *words[1:], "--quiet"]
+        elif words[0] == "python":
+            words[0] = sys.executable
+        completed = subprocess.run(words, cwd=tmp_path, capture_output=True, text=True,
+                                   timeout=300)
+        assert completed.returncode == 0, completed.stderr
+    with np.load(tmp_path / "first.npz") as first, np.load(tmp_path / "again.npz") as again:
+        assert np.array_equal(first["q"], again["q"])
+        assert str(first["settings"]).count("quadprog") == 1

@@ -354,3 +354,45 @@ def test_palm_target_is_the_palm_pose_of_the_latest_reading(shadow_ur10: RobotMo
     # No palm pose without an arm (unless asked for): NaN in the file.
     hand_only = Retargeter(shadow_hand, controller="clik-single").run(hpe_t, frames)
     assert np.all(np.isnan(hand_only.extra["palm_target"]))
+
+
+# --- arguments named as the caller knows them, and the tracking error -----------------------
+
+
+def test_rate_errors_name_their_argument(shadow_hand: RobotModel) -> None:
+    """The command line turns these into --control-rate / --hpe-rate."""
+    with pytest.raises(InvalidParameter) as error:
+        Retargeter(shadow_hand, control_rate=0.0)
+    assert error.value.parameter == "control_rate"
+    assert error.value.message_for("--control-rate").startswith("--control-rate must be")
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=10.0)
+    for rate in (0.0, -5.0, np.inf):
+        with pytest.raises(InvalidParameter) as error:
+            Retargeter(shadow_hand).run(hpe_t, frames, hpe_rate=rate)
+        assert error.value.parameter == "hpe_rate"
+
+
+def test_run_stores_the_files_model_xml_names(menagerie: RobotModel) -> None:
+    """A mesh model's results file compiles from any folder: run() fills model_assets."""
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.2), rate=10.0)
+    result = Retargeter(menagerie, controller="clik-single").run(hpe_t, frames)
+    assert result.model_assets and result.model_assets == menagerie.xml_assets()
+    assert result.compile_model().nmesh > 0
+
+
+def test_tracking_error_is_the_fingertips_distance_to_their_targets(
+        shadow_hand: RobotModel) -> None:
+    retargeter = Retargeter(shadow_hand, alpha=1.0)
+    assert np.isnan(retargeter.tracking_error())
+    retargeter.update(HumanHand().keypoints(fist()))
+    reached = retargeter.controller.reached_points(retargeter.q)
+    expected = np.linalg.norm(reached[TIPS] - retargeter.targets.hand_points[TIPS], axis=-1)
+    assert retargeter.tracking_error() == pytest.approx(expected.mean(), rel=1e-12)
+    dips = [3, 7, 11, 15, 19]
+    expected = np.linalg.norm(reached[dips] - retargeter.targets.hand_points[dips], axis=-1)
+    assert retargeter.tracking_error(dips) == pytest.approx(expected.mean(), rel=1e-12)
+    start = retargeter.tracking_error()
+    for _ in range(30):
+        retargeter.step()
+    # Measured: 118 mm from the initial pose to the fist, 0.086 mm after 30 steps.
+    assert start > 0.05 and retargeter.tracking_error() < 0.01 * start

@@ -292,9 +292,9 @@ def format_comparison(summaries) -> str:
         ...                       step_median_us=90.0, step_p99_us=180.0,
         ...                       joint_limit_violations=0)
         >>> print(format_comparison([row]))
-        controller          all joints  fingertips   DIPs   lag  step median  step p99  violations
-                                  [mm]        [mm]   [mm]   [s]         [us]      [us]
-        qp-weighted               2.00        0.50   3.00  0.30           90       180           0
+        controller          all joints  fingertips  DIPs   lag  step median  step p99  violations
+                                  [mm]        [mm]  [mm]   [s]         [us]      [us]
+        qp-weighted               2.00        0.50  3.00  0.30           90       180           0
     """
     head, units = f"{'controller':18s}", f"{'':18s}"
     rows = [f"{summary.controller:18s}" for summary in summaries]

@@ -262,17 +262,15 @@ class QPController(Controller):
         """Hard tasks: the coupling when ``coupling="hard"``."""
         return [self.coupling_task] if self.coupling == "hard" else []
 
-    def set_task_targets(self, targets: Targets, taken: bool = False) -> None:
-        """Write ``targets`` into the task objects (the hot path: no second check).
-
-        ``taken``: the tracked points are already in ``_target_rows`` (see
-        :meth:`_targets_finite`).
-        """
-        points = (self._target_rows if taken else
-                  np.take(targets.hand_points, self._points, axis=0, out=self._target_rows))
+    def set_points(self, points: np.ndarray) -> None:
+        """Write the tracked points (P, 3), hand frame, into the point tasks (no check)."""
         if self._anchor is not None:
             points = self._anchor[0] + points @ self._anchor[1].T
         KeypointPositionTask.set_targets(self.point_tasks, points)
+
+    def set_task_targets(self, targets: Targets) -> None:
+        """Write ``targets`` into the task objects (the hot path: no second check)."""
+        self.set_points(self._tracked_targets(targets))
         if targets.has_palm_pose:
             self.palm_task.set_target(targets.palm_position, targets.palm_rotation,
                                       check=False)
@@ -315,10 +313,18 @@ class QPController(Controller):
         for built in self._solvers.values():
             built.reset()
 
+    def _tracked_targets(self, targets: Targets) -> np.ndarray:
+        """The tracked points (P, 3) of ``targets`` (a new array; a flat take is fastest)."""
+        flat = self.__dict__.get("_flat_points")
+        if flat is None:
+            flat = self._flat_points = (self._points[:, None] * 3 + np.arange(3)).ravel()
+        return targets.hand_points.take(flat).reshape(-1, 3)
+
     def _targets_finite(self, targets: Targets) -> bool:
         # A sum is non-finite exactly when an entry is NaN or infinite (hot path: one pass).
-        total = float(np.take(targets.hand_points, self._points, axis=0,
-                              out=self._target_rows).sum())
+        rows = self._tracked_targets(targets)
+        self._target_rows[:] = rows
+        total = float(rows.sum())
         if targets.has_palm_pose:
             total += float(targets.palm_position.sum()) + float(targets.palm_rotation.sum())
         return math.isfinite(total)
@@ -329,18 +335,39 @@ class QPController(Controller):
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        if model.neq > 0:
+        if self.robot.has_equalities:
             mujoco.mj_makeConstraint(model, data)
 
     def step(self, q: np.ndarray, targets: Targets, dt: float) -> np.ndarray:
         """Return the next configuration after :attr:`iterations` QP iterations."""
-        q = self.check_step_inputs(q, dt)
-        self.stats.steps += 1
-        if not self._targets_finite(targets):
-            self.stats.skipped_steps += 1
-            return self.clamp(q.copy())
-        self.set_task_targets(targets, taken=True)
-        solver = self.solver_for(targets.has_palm_pose)
+        points = self._tracked_targets(targets)
+        palm = targets.palm_position is not None
+        # One test for the common case, a float q of the right shape, a good dt and finite
+        # targets (a NaN or infinity makes the sum of squares fail the comparison);
+        # anything else takes the checks that say what is wrong.
+        fast = (type(q) is np.ndarray and q.dtype == np.float64
+                and q.shape == self.robot.lower.shape and 0.0 < dt < math.inf)
+        if fast:
+            flat = points.reshape(-1)
+            total = q.dot(q) + flat.dot(flat)
+            if palm:
+                position, rotation = targets.palm_position, targets.palm_rotation.reshape(-1)
+                total += position.dot(position) + rotation.dot(rotation)
+            fast = total < math.inf
+        if fast:
+            self.stats.steps += 1
+        else:
+            q = self.check_step_inputs(q, dt)
+            self.stats.steps += 1
+            if not self._targets_finite(targets):
+                self.stats.skipped_steps += 1
+                return self.clamp(q.copy())
+            points = self._target_rows
+        self.set_points(points)
+        if palm:
+            self.palm_task.set_target(targets.palm_position, targets.palm_rotation,
+                                      check=False)
+        solver = self.solver_for(palm)
         current = q
         for _ in range(self.iterations):
             self.update_configuration(current)

@@ -27,7 +27,6 @@ Example:
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any
 
@@ -59,9 +58,11 @@ def step_from(result: Any, lower: np.ndarray, upper: np.ndarray, stats: Controll
     Returns:
         The step, within ``[lower, upper]``; zeros when the solve failed.
     """
-    stats.solver_iterations += int(result.iterations)
+    stats.solver_iterations += result.iterations
     x = result.x
-    if not result.found or x is None or not math.isfinite(float(x.sum())):
+    # A found solution is finite: every back-end is checked for that
+    # (qpretarget.solvers.backend.guarded_solve), so no second pass over x here.
+    if not result.found or x is None:
         stats.failed_solves += 1
         _warn(solver, result.status or "no solution",
               "the configuration is held for this iteration")
@@ -72,6 +73,9 @@ def step_from(result: Any, lower: np.ndarray, upper: np.ndarray, stats: Controll
         _warn(solver, result.status, "a level that failed keeps the solution of the level "
               "above it")
     stats.basis_retries += getattr(result, "basis_retries", 0)
-    if getattr(result, "projected", False) or result.primal_residual > CLAMP_COUNT_TOLERANCE:
+    residual = result.primal_residual
+    if residual > CLAMP_COUNT_TOLERANCE or getattr(result, "projected", False):
         stats.projected_solves += 1
+    elif residual <= 0.0:
+        return x  # inside its box already (the common case): nothing to clip
     return clip(x, lower, upper, out=x)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import abc
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,7 +33,6 @@ import numpy as np
 INFINITE_BOUND = 1e20
 
 
-@dataclass
 class QPResult:
     """Outcome of one solve.
 
@@ -45,19 +43,38 @@ class QPResult:
         solve_time: Wall seconds spent inside the solver call.
         status: The solver's own status text.
         primal_residual: Largest violation of the constraints at ``x`` (box, equality and
-            inequality rows), in the units of ``x``; NaN when there is no solution.
+            inequality rows), in the units of ``x``; NaN when there is no solution. A
+            back-end may pass the problem instead of the number (``problem=``), so that it
+            is worked out only when asked for.
 
     Example:
         >>> QPResult(None, False, status="infeasible").primal_residual
         nan
+        >>> QPResult(np.array([2.0]), True, problem=(np.zeros(1), np.ones(1))).primal_residual
+        1.0
     """
 
-    x: np.ndarray | None
-    found: bool
-    iterations: int = 0
-    solve_time: float = 0.0
-    status: str = ""
-    primal_residual: float = math.nan
+    __slots__ = ("x", "found", "iterations", "solve_time", "status", "_residual", "_problem")
+
+    def __init__(self, x: np.ndarray | None, found: bool, iterations: int = 0,
+                 solve_time: float = 0.0, status: str = "", primal_residual: float = math.nan,
+                 problem: tuple | None = None):
+        self.x, self.found, self.iterations = x, found, iterations
+        self.solve_time, self.status = solve_time, status
+        self._residual, self._problem = primal_residual, problem
+
+    @property
+    def primal_residual(self) -> float:
+        """See the class docstring."""
+        if self._problem is not None:
+            self._residual = primal_residual(self.x, *self._problem)
+            self._problem = None
+        return self._residual
+
+    def __repr__(self) -> str:
+        return (f"QPResult(x={self.x!r}, found={self.found}, iterations={self.iterations}, "
+                f"solve_time={self.solve_time}, status={self.status!r}, "
+                f"primal_residual={self.primal_residual})")
 
 
 def clip(values: np.ndarray, lower: Any, upper: Any, out: np.ndarray | None = None) -> np.ndarray:
@@ -207,4 +224,4 @@ class QPBackend(abc.ABC):
             return QPResult(None, False, int(iterations), elapsed, status)
         self.previous = x
         return QPResult(x, True, int(iterations), elapsed, status,
-                        primal_residual(x, lower, upper, A, b, G, h))
+                        problem=(lower, upper, A, b, G, h))

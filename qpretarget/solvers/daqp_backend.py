@@ -45,6 +45,9 @@ class DaqpBackend(QPBackend):
         self._shape: tuple[int, int, int] | None = None
         self._box_size: int | None = None
         self._box_active: np.ndarray | None = None
+        self._box_workspace: object | None = None
+        self._H_seen: np.ndarray | None = None
+        self._H_diagonal = np.zeros(0)
 
     def reset(self) -> None:
         super().reset()
@@ -52,6 +55,17 @@ class DaqpBackend(QPBackend):
         self._shape = None
         self._box_size = None
         self._box_active = None
+        self._box_workspace = None
+
+    def _workspace(self, *problem: np.ndarray) -> object:
+        """A ``daqp.Model`` set up for ``problem`` with our settings."""
+        workspace = self._daqp.Model()
+        workspace.setup(*problem)
+        settings = workspace.settings
+        settings.update({key: value for key, value in self.options.items()
+                         if key in settings})
+        workspace.settings = settings
+        return workspace
 
     def _solve_box(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
                    upper: np.ndarray) -> QPResult:
@@ -63,12 +77,15 @@ class DaqpBackend(QPBackend):
                          np.zeros((0, n)), np.empty((n, n)), np.empty(n), np.empty(n),
                          np.empty(n))
             self._box_active = None
+            self._box_workspace = None
         bupper, blower, sense, no_rows, scaled_H, scaled_c, excess, below = self._box
-        top = float(H.diagonal().max()) if n else 0.0
+        if H is not self._H_seen:
+            self._H_seen, self._H_diagonal = H, H.diagonal()
+        top = float(self._H_diagonal.max()) if n else 0.0
         # One finite test for H's diagonal (a NaN in a Gram matrix shows there), c and both
-        # bounds; the bounds are copied, with infinities made DAQP's "no bound", only when
-        # they hold one.
-        check = top + float(c.dot(c)) + float(upper.sum()) - float(lower.sum())
+        # bounds (u . l is finite only when both are); the bounds are copied, with
+        # infinities made DAQP's "no bound", only when they hold one.
+        check = top + float(c.dot(c)) + float(upper.dot(lower))
         if math.isfinite(check):
             bupper, blower = upper, lower
         else:
@@ -80,13 +97,29 @@ class DaqpBackend(QPBackend):
         scale = 1.0 / top if top > 0.0 else 1.0
         np.multiply(H, scale, out=scaled_H)
         np.multiply(c, scale, out=scaled_c)
-        sense[:] = 0
-        if self.warm_start and self._box_active is not None:
-            sense |= self._box_active
+        # DAQP reads sense and leaves it as it was: it stays zero (all constraints free at
+        # the start) unless a warm start marks the last active set.
+        has_workspace = hasattr(self._daqp, "Model")
+        warm = self.warm_start and self._box_active is not None
+        if warm:
+            sense[:] = self._box_active
         started = time.perf_counter()
         try:
-            x, _, exitflag, info = self._daqp.solve(scaled_H, scaled_c, no_rows, bupper,
-                                                    blower, sense, **self.options)
+            workspace = self._box_workspace
+            if workspace is None:
+                x, _, exitflag, info = self._daqp.solve(scaled_H, scaled_c, no_rows, bupper,
+                                                        blower, sense, **self.options)
+                if has_workspace:
+                    self._box_workspace = self._workspace(scaled_H, scaled_c, no_rows,
+                                                          bupper, blower, sense)
+            else:
+                # A kept workspace (daqp >= 0.11): new numbers, no setup, no allocation.
+                if warm:
+                    workspace.update(H=scaled_H, f=scaled_c, bupper=bupper, blower=blower,
+                                     sense=sense)
+                else:
+                    workspace.update(H=scaled_H, f=scaled_c, bupper=bupper, blower=blower)
+                x, _, exitflag, info = workspace.solve()
             if exitflag <= 0 and self._fallback is not None:
                 sense[:] = 0  # the retry starts cold
                 x, _, exitflag, info = self._daqp.solve(scaled_H, scaled_c, no_rows, bupper,
@@ -94,6 +127,9 @@ class DaqpBackend(QPBackend):
         except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
             return QPResult(None, False, 0, time.perf_counter() - started,
                             f"daqp raised {error!r}")
+        finally:
+            if warm:
+                sense[:] = 0
         elapsed = time.perf_counter() - started
         if exitflag <= 0 or not math.isfinite(float(x.dot(x))):
             self._box_active = None
@@ -133,11 +169,9 @@ class DaqpBackend(QPBackend):
         # the clip and shows in the sums below.
         np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
         np.maximum(lower, -INFINITE_BOUND, out=blower[:n])
-        total = float(c.sum()) + float(bupper[:n].sum()) + float(blower[:n].sum())
-        # The rows' own sums (not _invalid's pass over H and c again): the hierarchy's
-        # levels below the first solve with equality rows at every step.
+        total = float(c.dot(c)) + float(bupper[:n].dot(blower[:n]))
         if A is not None:
-            total += float(A.sum()) + float(b.sum())
+            total += float(A.sum()) + float(b.dot(b))
         if G is not None:
             total += float(G.sum()) + (math.nan if np.isnan(h).any() else 0.0)
         invalid = not math.isfinite(top) or not math.isfinite(total)
@@ -160,6 +194,8 @@ class DaqpBackend(QPBackend):
         started = time.perf_counter()
         attempts = [self.options] + ([self._fallback] if self._fallback else [])
         try:
+            # No kept workspace here: with rows, daqp.Model.update costs more than a solve
+            # from scratch (measured 24 against 15 us on a hand's level with 15 rows).
             for attempt, options in enumerate(attempts):
                 if attempt:
                     sense[:] = self._sense_base  # the retry starts cold

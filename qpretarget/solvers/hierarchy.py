@@ -186,6 +186,7 @@ class HierarchicalIKSolver:
             start += count
         self._gram = np.zeros((len(self.levels), nv + 1, nv + 1))
         self.lower, self.upper = self._box.lower, self._box.upper
+        self._slack_lower, self._slack_upper = np.zeros(nv), np.zeros(nv)
         self._reduce = solver not in SOLVERS_TAKING_DEPENDENT_EQUALITIES
         self.last_result: HierarchyResult | None = None
 
@@ -210,9 +211,12 @@ class HierarchicalIKSolver:
     def compute_step(self, dt: float) -> HierarchyResult:
         """Solve the levels in turn at the configuration; never raises on a failed solve."""
         lower, upper = self._box.compute(dt)
-        G, h = self._inequalities.compute(dt)
-        A_hard, b_hard = self._equalities.compute()
+        G, h = self._inequalities.compute(dt) if self._inequalities.limits else (None, None)
+        A_hard, b_hard = self._equalities.compute() if self.constraints else (None, None)
         nv = self.configuration.model.nv
+        # The lower levels' bounds, with their rounding slack (see BOUND_SLACK).
+        self._slack_bounds = (np.subtract(lower, BOUND_SLACK, out=self._slack_lower),
+                              np.add(upper, BOUND_SLACK, out=self._slack_upper))
         result = HierarchyResult(None, False)
         solution = np.zeros(nv)
         kept = None if A_hard is None else A_hard
@@ -259,9 +263,8 @@ class HierarchicalIKSolver:
     def _solve_level(self, level: int, H, c, lower, upper, A, b, G, h,
                      result: HierarchyResult) -> np.ndarray | None:
         """One level's step, or None when it fails (after a retry on a basis with DAQP)."""
-        slack = BOUND_SLACK if level else 0.0
         backend = self.backends[level]
-        low, high = (lower - slack, upper + slack) if slack else (lower, upper)
+        low, high = self._slack_bounds if level else (lower, upper)
         outcome: QPResult = guarded_solve(backend, H, c, low, high, A, b, G, h)
         result.iterations += outcome.iterations
         result.solve_time += outcome.solve_time

@@ -107,19 +107,15 @@ class IKSolver:
         self._equalities = Equalities(self.constraints, configuration)
         nv = configuration.model.nv
         count = sum(writer.rows for writer in self._writers)
-        # The rows and, in the last column, the negated errors: one product of this buffer
-        # with itself gives H = R^T R and c = -R^T r at once.
-        self._stacked = np.zeros((count, nv + 1))
-        self._rows, self._errors = self._stacked[:, :nv], self._stacked[:, nv]
+        self._rows, self._errors = np.zeros((count, nv)), np.zeros(count)
         self._slices = []
         start = 0
         for writer in self._writers:
             stop = start + writer.rows
             self._slices.append((writer.write, self._rows[start:stop], self._errors[start:stop]))
             start = stop
-        self._gram = np.zeros((nv + 1, nv + 1))
-        self._H, self._c = self._gram[:nv, :nv], self._gram[:nv, nv]
-        self._diagonal = self._gram.reshape(-1)[: nv * (nv + 2): nv + 2]
+        self._H, self._c = np.zeros((nv, nv)), np.zeros(nv)
+        self._diagonal = self._H.reshape(-1)[:: nv + 1]
         self.lower, self.upper = self._box.lower, self._box.upper
         self.last_result: QPResult | None = None
 
@@ -144,10 +140,10 @@ class IKSolver:
         lm_term = 0.0
         for write, rows, errors in self._slices:
             lm_term += write(rows, errors)
-        errors = self._errors
-        np.negative(errors, out=errors)
-        np.matmul(self._stacked.T, self._stacked, out=self._gram)
-        H, c = self._H, self._c
+        rows = self._rows
+        H = rows.T.dot(rows, out=self._H)
+        c = self._errors.dot(rows, out=self._c)
+        np.negative(c, out=c)
         self._diagonal += self.damping + lm_term
         for task in self._dense:
             task.add_to(H, c)
@@ -161,8 +157,8 @@ class IKSolver:
         """
         H, c = self.objective()
         lower, upper = self._box.compute(dt)
-        G, h = self._inequalities.compute(dt)
-        A, b = self._equalities.compute()
+        G, h = self._inequalities.compute(dt) if self._inequalities.limits else (None, None)
+        A, b = self._equalities.compute() if self.constraints else (None, None)
         result = guarded_solve(self.backend, H, c, lower, upper, A, b, G, h)
         self.last_result = result
         return result

@@ -88,9 +88,8 @@ class PostureRowWriter(RowWriter):
     def __init__(self, task: mink.PostureTask, configuration: mink.Configuration):
         self.tasks, self.task, self.configuration = [task], task, configuration
         self.rows = int(configuration.model.nv)
-        self._error = np.zeros(self.rows)
-        self._diagonal = np.arange(self.rows)
         self._slice: np.ndarray | None = None
+        self._diagonal = np.zeros(0)
 
     def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
         task = self.task
@@ -99,13 +98,16 @@ class PostureRowWriter(RowWriter):
         if rows is not self._slice:
             rows[:] = 0.0
             self._slice = rows
+            # A view of the slice's diagonal: writing it is one strided copy.
+            self._diagonal = np.lib.stride_tricks.as_strided(
+                rows, shape=(self.rows,), strides=(rows.strides[0] + rows.strides[1],))
         cost = task.cost
-        rows[self._diagonal, self._diagonal] = cost
-        weighted = np.subtract(task.target_q, self.configuration.data.qpos, out=self._error)
+        self._diagonal[:] = cost
+        weighted = np.subtract(task.target_q, self.configuration.data.qpos, out=errors)
         weighted *= cost
         weighted *= task.gain
-        errors[:] = weighted
-        return task.lm_damping * float(weighted.dot(weighted))
+        lm_damping = task.lm_damping
+        return lm_damping * float(weighted.dot(weighted)) if lm_damping else 0.0
 
 
 class ResidualRowWriter(RowWriter):
@@ -245,14 +247,20 @@ class BoxBounds:
         for limit in self.limits:
             if type(limit) is mink.ConfigurationLimit and limit.indices.size == nv:
                 # Every dof limited (the common case): no index lists to gather through.
-                for bound, out, pick in ((limit.lower, lower, np.maximum),
-                                         (limit.upper, upper, np.minimum)):
-                    target = out if first else scratch
-                    np.subtract(bound, q, out=target)
-                    target *= limit.gain
-                    if not first:
-                        pick(out, scratch, out=out)
-                first = False
+                gain = limit.gain
+                if first:
+                    np.subtract(limit.lower, q, out=lower)
+                    lower *= gain
+                    np.subtract(limit.upper, q, out=upper)
+                    upper *= gain
+                    first = False
+                else:
+                    np.subtract(limit.lower, q, out=scratch)
+                    scratch *= gain
+                    np.maximum(lower, scratch, out=lower)
+                    np.subtract(limit.upper, q, out=scratch)
+                    scratch *= gain
+                    np.minimum(upper, scratch, out=upper)
                 continue
             if first:
                 lower[:] = -np.inf

@@ -267,7 +267,10 @@ class KeypointPositionTask(Task):
         Returns:
             Error vector of shape (3,).
         """
-        return self.position(configuration) - self.target
+        target = self._record[_TARGET]
+        if np.isnan(target[0]):
+            raise TargetNotSet(self.__class__.__name__)
+        return self._writer(configuration).frame_points()[0] - target
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         r"""Compute :math:`J(q) = \partial e / \partial q` of shape (3, nv) [m]/[rad].
@@ -302,18 +305,36 @@ class KeypointPositionTask(Task):
         if len(points) != len(tasks):
             raise InvalidParameter(f"{len(tasks)} tasks take {len(tasks)} points, got "
                                    f"{len(points)}.")
-        start, count = 0, len(tasks)
-        while start < count:
-            # A run of tasks that is a whole block, in its order, takes one assignment.
-            block = tasks[start]._block
-            if block is not None and block.intact():
-                stop = start + len(block.tasks)
-                if tuple(tasks[start:stop]) == block.tasks:
-                    block.records[:, _TARGET] = points[start:stop]
-                    start = stop
-                    continue
-            tasks[start]._record[_TARGET] = points[start]
-            start += 1
+        plan = _TARGET_PLANS.get(id(tasks))
+        if plan is None or plan[0] is not tasks or plan[1] != KeypointTaskBlock.bindings:
+            plan = _target_plan(tasks)
+        for view, start, stop in plan[2]:
+            view[...] = points[start:stop]
+
+
+#: How :meth:`KeypointPositionTask.set_targets` writes a list of tasks' targets, by list:
+#: (the list, the binding count the plan holds for, [(target view, start, stop), ...]).
+_TARGET_PLANS: dict[int, tuple[Sequence[KeypointPositionTask], int, list]] = {}
+
+
+def _target_plan(tasks: Sequence[KeypointPositionTask]) -> tuple:
+    """The writes of ``set_targets`` for ``tasks``: one per whole block run, else per task."""
+    writes, start, count = [], 0, len(tasks)
+    while start < count:
+        block = tasks[start]._block
+        if block is not None and block.intact():
+            stop = start + len(block.tasks)
+            if tuple(tasks[start:stop]) == block.tasks:
+                writes.append((block.records[:, _TARGET], start, stop))
+                start = stop
+                continue
+        writes.append((tasks[start]._record[_TARGET], start, start + 1))
+        start += 1
+    if len(_TARGET_PLANS) > 16:
+        _TARGET_PLANS.clear()
+    plan = (tasks, KeypointTaskBlock.bindings, writes)
+    _TARGET_PLANS[id(tasks)] = plan
+    return plan
 
 
 class KeypointTaskBlock:
@@ -437,12 +458,22 @@ class KeypointRowWriter:
         self._error_scale = np.zeros((count, 3))
         self._lm_rows = np.zeros(self.rows)
         self._uses_lm = False
+        self._uniform_lm: float | None = None
+        self._targets_set = False
         self._isotropic = False
         self._version = -1
         self._errors = np.zeros((count, 3))
         self._squared = np.zeros(self.rows)
         self._rows_seen: np.ndarray | None = None
         self._errors_seen: np.ndarray | None = None
+        self._points3 = self._points[:, :, None]
+        self._single = ((data.xmat[int(bodies[0])].reshape(3, 3), data.xpos[int(bodies[0])],
+                         np.array(first.offset)) if count == 1 else None)
+        if self._hand is not None:
+            # Views of the data, made once: MuJoCo updates them in place.
+            self._hand_rotation = data.xmat[self._hand].reshape(3, 3)
+            self._hand_rotation_t = self._hand_rotation.T
+            self._hand_origin = data.xpos[self._hand]
 
     def _records(self) -> np.ndarray:
         if self.block is not None and self.block.intact():
@@ -452,8 +483,15 @@ class KeypointRowWriter:
     def world_points(self) -> np.ndarray:
         """World positions (P, 3) [m] of the points at the data's kinematics (a buffer)."""
         points = self._points
+        if self._single is not None:
+            # One point (a task's own compute_error): plain products on fixed views, since
+            # the batched forms cost more than they save on one row.
+            rotation, origin, offset = self._single
+            np.dot(rotation, offset, out=points[0])
+            points[0] += origin
+            return points
         np.matmul(self._xmat.take(self._xmat_index).reshape(-1, 3, 3), self._offsets,
-                  out=points[:, :, None])
+                  out=self._points3)
         points += self._xpos.take(self._xpos_index).reshape(-1, 3)
         return points
 
@@ -462,11 +500,9 @@ class KeypointRowWriter:
         points = self.world_points()
         if self._hand is None:
             return points
-        data = self.data
         # R^T (p - o) for each row p: (p - o) R.
-        np.subtract(points, data.xpos[self._hand], out=self._frame_points)
-        return np.matmul(self._frame_points, data.xmat[self._hand].reshape(3, 3),
-                         out=self._frame_points)
+        np.subtract(points, self._hand_origin, out=self._frame_points)
+        return np.matmul(self._frame_points, self._hand_rotation, out=self._frame_points)
 
     def frame_jacobians(self) -> np.ndarray:
         """Jacobians (P, 3, nv) [m/rad] of the points in the tasks' frame (a buffer).
@@ -478,7 +514,10 @@ class KeypointRowWriter:
             mujoco.mj_jac(model, data, jacobian, None, point, body)
         if self._hand is None:
             return self._jac_world
-        np.matmul(data.xmat[self._hand].reshape(3, 3).T, self._jac_world, out=self._jac_frame)
+        if self._single is not None:
+            np.dot(self._hand_rotation_t, self._jac_world[0], out=self._jac_frame[0])
+        else:
+            np.matmul(self._hand_rotation_t, self._jac_world, out=self._jac_frame)
         self._jac_frame *= self._mask
         return self._jac_frame
 
@@ -509,6 +548,9 @@ class KeypointRowWriter:
         np.multiply(costs, records[:, _GAIN:_GAIN + 1], out=self._error_scale)
         self._lm_rows[:] = np.repeat(records[:, _LM_DAMPING], 3)
         self._uses_lm = bool(self._lm_rows.any())
+        lm_damping = records[:, _LM_DAMPING]
+        self._uniform_lm = float(lm_damping[0]) if np.all(lm_damping == lm_damping[0]) else None
+        self._targets_set = False
         if self.block is not None:
             self._version = self.block.version
 
@@ -543,11 +585,14 @@ class KeypointRowWriter:
             if block.version != self._version:
                 self._derive(records)
         targets = records[:, _TARGET]
-        if np.isnan(float(targets.sum())):
+        if not self._targets_set:
+            # Targets start unset (NaN); once every one is set they stay set (the setters
+            # take finite values only), until the tasks are bound anew.
             self._checked_records()
+            self._targets_set = block is not None
         model, data, points = self.model, self.data, self._points
         np.matmul(self._xmat.take(self._xmat_index).reshape(-1, 3, 3), self._offsets,
-                  out=points[:, :, None])
+                  out=self._points3)
         points += self._xpos.take(self._xpos_index).reshape(-1, 3)
         for jacobian, point, body in self._jacobian_arguments:
             mujoco.mj_jac(model, data, jacobian, None, point, body)
@@ -559,10 +604,9 @@ class KeypointRowWriter:
             np.subtract(targets, points, out=weighted)
             weighted *= self._error_scale
         elif self._isotropic:
-            rotation = data.xmat[self._hand].reshape(3, 3)
             np.multiply(self._jac_world, self._row_weights, out=rows3)
-            np.matmul(targets, rotation.T, out=weighted)
-            weighted += data.xpos[self._hand]
+            np.matmul(targets, self._hand_rotation_t, out=weighted)
+            weighted += self._hand_origin
             weighted -= points
             weighted *= self._error_scale
         else:
@@ -576,6 +620,8 @@ class KeypointRowWriter:
             weighted *= self._error_scale
         if not self._uses_lm:
             return 0.0
+        if self._uniform_lm is not None:
+            return self._uniform_lm * float(errors.dot(errors))
         squared = np.multiply(errors, errors, out=self._squared)
         return float(squared.dot(self._lm_rows))
 
