@@ -15,11 +15,10 @@ from conftest import shared_dir
 
 from qpretarget.apps import bench_stream as bs
 from qpretarget.apps.cli import main
-from qpretarget.control import CONTROLLERS
-from qpretarget.control.qp import QPController
-from qpretarget.control.solvers import installed_solvers
+from qpretarget.control import CONTROLLERS, QPController
 from qpretarget.exceptions import SolverNotInstalled, UnknownController
 from qpretarget.metrics import joint_smoothness
+from qpretarget.solvers import installed_solvers
 
 SOLVERS = [s for s in bs.BENCH_SOLVERS if s in installed_solvers()]
 NUMERIC = ("median_us", "p90_us", "p99_us", "sgm_us", "step_median_us", "step_p99_us", "ratio",

@@ -247,11 +247,6 @@ def test_every_controller_takes_every_installed_solver(solver: str, name: str,
     assert controller.stats.failed_solves == 0 and controller.stats.steps == 5
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "qpretarget/control/qp_controller.py QPController.__init__ no longer checks `solver` "
-    "(the solver objects are built at the first step, by solver_for): qp-weighted and "
-    "qp-hierarchy refuse 'nope' only at their first step, and mink-ik then raises "
-    "qpsolvers' SolverNotFound, without our message (the installed solvers, pip)"))
 @pytest.mark.parametrize("name", ["qp-weighted", "qp-hierarchy", "mink-ik"])
 def test_unknown_solver_is_refused_with_the_installed_ones(name: str, load_robot) -> None:
     with pytest.raises(SolverNotInstalled, match="pip install"):
@@ -789,12 +784,6 @@ def test_max_velocity_bounds_every_step_of_every_joint(name: str, model: str, lo
     assert varied[:, 1::2].max() >= 0.99 * SPEED / 5 * DT
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "qpretarget/control/qp_controller.py QPController.step: each of the `iterations` "
-    "re-linearisations gets the whole v dt of the speed limit (the VelocityLimit / box of "
-    "every solve uses dt), so a control step with iterations=k moves a joint up to k v dt "
-    "(measured 0.06 rad with k = 3, v dt = 0.02): max_velocity then bounds nothing per "
-    "control step (unchanged from the previous implementation)"))
 @pytest.mark.parametrize("name", ["qp-weighted", "qp-hierarchy"])
 def test_max_velocity_bounds_a_step_of_several_iterations(name: str, load_robot) -> None:
     robot = load_robot("shadow_hand")

@@ -239,7 +239,7 @@ def make_retargeter(robot: RobotModel, method: str, alpha: float, control_rate: 
 
     Example:
         >>> robot = load_model("shadow_hand")
-        >>> make_retargeter(robot, "qp-tips-only", 0.2, 100.0).controller.dip_cost
+        >>> make_retargeter(robot, "qp-tips-only", 0.2, 100.0).controller.config.dip_cost
         0.0
         >>> retargeter = make_retargeter(robot, "qp-weighted+one-euro", 0.2, 100.0, hpe_rate=5.0)
         >>> type(retargeter.preprocessor.keypoint_filter).__name__

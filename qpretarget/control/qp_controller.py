@@ -21,10 +21,11 @@ import numpy as np
 
 from ..config import POINT_FRAMES as POINT_FRAMES
 from ..config import QPConfig
-from ..exceptions import InvalidParameter
+from ..exceptions import InvalidParameter, SolverNotInstalled
 from ..keypoints import FINGERS, KEYPOINT_NAMES
 from ..models import RobotModel
 from ..solvers.backend import clip
+from ..solvers.registry import installed_solvers
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask, TendonCouplingTask
 from ..tasks.keypoint_position_task import KeypointPositionTask
@@ -156,6 +157,10 @@ class QPController(Controller):
             coupling_cost=coupling_cost, collision=collision, solver_options=solver_options,
             persistent=persistent, point_frame=point_frame, **params)
         self.point_frame = _resolve_point_frame(robot, config.point_frame)
+        # The solver objects are built at the first step; refuse a missing solver now.
+        installed = installed_solvers()
+        if config.solver not in installed:
+            raise SolverNotInstalled(config.solver, installed)
         self.solver = config.solver
         self.gain = gain = config.gain
         self.iterations = config.iterations

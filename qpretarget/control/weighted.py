@@ -61,6 +61,7 @@ class WeightedQP(QPController):
                         solver_options=self.solver_options)
 
     def solve_iteration(self, solver: Any, dt: float) -> np.ndarray:
-        result = solver.compute_step(dt)
+        # A control step of several iterations shares the speed limit's v dt among them.
+        result = solver.compute_step(dt, dt / self.iterations)
         self.last_solve_time, self.last_status = result.solve_time, result.status
         return step_from(result, solver.lower, solver.upper, self.stats, self.solver)

@@ -208,9 +208,9 @@ class HierarchicalIKSolver:
         gram.reshape(-1)[: nv * (nv + 2): nv + 2] += self.damping + lm_term
         return gram[:nv, :nv], gram[:nv, nv]
 
-    def compute_step(self, dt: float) -> HierarchyResult:
+    def compute_step(self, dt: float, velocity_dt: float | None = None) -> HierarchyResult:
         """Solve the levels in turn at the configuration; never raises on a failed solve."""
-        lower, upper = self._box.compute(dt)
+        lower, upper = self._box.compute(dt, velocity_dt)
         G, h = self._inequalities.compute(dt) if self._inequalities.limits else (None, None)
         A_hard, b_hard = self._equalities.compute() if self.constraints else (None, None)
         nv = self.configuration.model.nv

@@ -149,14 +149,15 @@ class IKSolver:
             task.add_to(H, c)
         return H, c
 
-    def compute_step(self, dt: float) -> QPResult:
+    def compute_step(self, dt: float, velocity_dt: float | None = None) -> QPResult:
         r"""Solve for :math:`\Delta q` at the configuration; never raises on a failed solve.
 
         Returns the back-end's :class:`~qpretarget.solvers.backend.QPResult` (``x`` is
         :math:`\Delta q`); :attr:`lower` and :attr:`upper` then hold its box bounds.
+        ``velocity_dt`` is the time the speed limits grant this solve (default ``dt``).
         """
         H, c = self.objective()
-        lower, upper = self._box.compute(dt)
+        lower, upper = self._box.compute(dt, velocity_dt)
         G, h = self._inequalities.compute(dt) if self._inequalities.limits else (None, None)
         A, b = self._equalities.compute() if self.constraints else (None, None)
         result = guarded_solve(self.backend, H, c, lower, upper, A, b, G, h)

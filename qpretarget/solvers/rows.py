@@ -238,8 +238,13 @@ class BoxBounds:
             return len(limit._ball_qposadr) == 0 and _hinges_and_slides_only(model)
         return type(limit) is mink.VelocityLimit or isinstance(limit, JointPositionBoxLimit)
 
-    def compute(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """The intersected bounds (two buffers, overwritten by the next call)."""
+    def compute(self, dt: float, velocity_dt: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The intersected bounds (two buffers, overwritten by the next call).
+
+        ``velocity_dt``: the time a speed limit grants this solve (default ``dt``), e.g.
+        a share of the control period when several solves make one control step.
+        """
         lower, upper, scratch = self.lower, self.upper, self._scratch
         nv = lower.shape[0]
         q = self.configuration.data.qpos
@@ -279,7 +284,7 @@ class BoxBounds:
             elif type(limit) is mink.VelocityLimit:
                 if limit.projection_matrix is None:
                     continue
-                step = dt * limit.limit
+                step = (dt if velocity_dt is None else velocity_dt) * limit.limit
                 lower[limit.indices] = np.maximum(lower[limit.indices], -step)
                 upper[limit.indices] = np.minimum(upper[limit.indices], step)
             else:
