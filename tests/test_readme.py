@@ -62,3 +62,24 @@ def test_readme_config_round_trip_gives_the_same_q(tmp_path):
     with np.load(tmp_path / "first.npz") as first, np.load(tmp_path / "again.npz") as again:
         assert np.array_equal(first["q"], again["q"])
         assert str(first["settings"]).count("quadprog") == 1
+
+
+def test_readme_mink_user_example_runs_and_matches_mink():
+    """The second Python block: qpretarget.solve_ik and solve_hierarchy as a mink user
+    calls them. Its velocity is mink.solve_ik's (measured 1e-13 relative) and the
+    hierarchy's differs from it (the posture no longer trades against the tip)."""
+    import mink
+
+    blocks = readme_blocks("python")
+    assert len(blocks) >= 2, "the README lost its mink-user example"
+    namespace: dict = {}
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        exec(compile(blocks[1], "README.md", "exec"), namespace)
+    reference = mink.solve_ik(namespace["configuration"],
+                              [namespace["tip"], namespace["posture"]], 0.01, "daqp")
+    velocity = namespace["velocity"]
+    assert np.abs(velocity - reference).max() <= 1e-9 * np.abs(reference).max()
+    difference = float(printed.getvalue())
+    assert difference == float(f"{np.abs(velocity - namespace['levels']).max():.1e}")
+    assert difference > 0.0

@@ -38,9 +38,11 @@ from .base import CLAMP_COUNT_TOLERANCE, ControllerStats
 
 
 def _warn(solver: str, status: str, consequence: str) -> None:
+    # stacklevel 5: _warn, step_from, solve_iteration, Controller.step, and the caller of
+    # step, the line the user wrote.
     warnings.warn(
         f"{solver} failed ({status}); {consequence}. Try another solver or tighter "
-        "solver_options.", SolverFailureWarning, stacklevel=4)
+        "solver_options.", SolverFailureWarning, stacklevel=5)
 
 
 def step_from(result: Any, lower: np.ndarray, upper: np.ndarray, stats: ControllerStats,
