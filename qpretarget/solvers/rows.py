@@ -325,9 +325,7 @@ class Equalities:
         self.configuration = configuration
 
     def compute(self) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """``(A, b)``, or ``(None, None)`` without hard tasks."""
-        if not self.tasks:
-            return None, None
+        """``(A, b)`` of the hard tasks (the solvers call this only when there are some)."""
         configuration = self.configuration
         A = np.vstack([task.compute_jacobian(configuration) for task in self.tasks])
         b = np.concatenate([-task.gain * task.compute_error(configuration)

@@ -1,0 +1,190 @@
+"""How tasks and limits feed the QP (qpretarget.solvers.rows): each route against
+mink.solve_ik on the same objects, on models that take the less common branches."""
+
+from __future__ import annotations
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+
+from qpretarget.solvers import solve_ik
+from qpretarget.solvers.rows import BoxBounds, split_limits
+
+DT = 0.01
+#: Relative bound on |ours - mink| / max|mink| with an exact solver (measured <= 1e-12).
+SAME = 1e-9
+
+#: A chain of three hinges, the middle one unlimited, and a free-floating second body: a
+#: partial ConfigurationLimit (not every dof limited) and a model with a free joint.
+CHAIN = """
+<mujoco>
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="a">
+      <joint name="j1" type="hinge" axis="0 0 1" range="-1 1" limited="true"/>
+      <geom type="capsule" fromto="0 0 0 0.1 0 0" size="0.01"/>
+      <body name="b" pos="0.1 0 0">
+        <joint name="j2" type="hinge" axis="0 0 1" limited="false"/>
+        <geom type="capsule" fromto="0 0 0 0.1 0 0" size="0.01"/>
+        <body name="c" pos="0.1 0 0">
+          <joint name="j3" type="hinge" axis="0 1 0" range="-0.5 0.5" limited="true"/>
+          <geom type="capsule" fromto="0 0 0 0.1 0 0" size="0.01"/>
+          <site name="tip" pos="0.1 0 0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+FLOATING = CHAIN.replace('<body name="a">', '<body name="base"><freejoint/>'
+                         '<geom type="box" size="0.02 0.02 0.02"/><body name="a">').replace(
+    "</worldbody>", "</body></worldbody>")
+
+
+def relative(ours: np.ndarray, theirs: np.ndarray) -> float:
+    return float(np.abs(ours - theirs).max() / max(np.abs(theirs).max(), 1e-300))
+
+
+def posture(model: mujoco.MjModel, offset: float) -> tuple[mink.Configuration, list]:
+    configuration = mink.Configuration(model)
+    task = mink.PostureTask(model, cost=1.0)
+    target = configuration.q.copy()
+    target[-3:] += offset
+    task.set_target(target)
+    return configuration, [task]
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])  # the upper bounds bind, or the lower ones
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_two_configuration_limits_intersect_as_minks_rows_do(solver: str, sign: float) -> None:
+    """The second limit takes the "not first" branch of the full-index box."""
+    model = mujoco.MjModel.from_xml_string(CHAIN.replace('limited="false"',
+                                                         'range="-2 2" limited="true"'))
+    configuration, tasks = posture(model, 3.0 * sign)
+    limits = [mink.ConfigurationLimit(model, gain=0.95),
+              mink.ConfigurationLimit(model, gain=0.3, min_distance_from_limits=0.2)]
+    ours = solve_ik(configuration, tasks, DT, solver, limits=limits)
+    theirs = mink.solve_ik(configuration, tasks, DT, solver, limits=limits)
+    assert relative(ours, theirs) <= SAME
+    # The tighter limit binds every joint: 0.3 (range - 0.2) from q = 0.
+    np.testing.assert_allclose(ours * DT, sign * np.array([0.24, 0.54, 0.09]), rtol=1e-6)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_a_limit_on_some_dofs_only_leaves_the_others_free(solver: str, sign: float) -> None:
+    model = mujoco.MjModel.from_xml_string(CHAIN)
+    configuration, tasks = posture(model, 3.0 * sign)
+    limits = [mink.ConfigurationLimit(model, gain=0.5)]
+    assert 0 < limits[0].indices.size < model.nv
+    ours = solve_ik(configuration, tasks, DT, solver, limits=limits)
+    theirs = mink.solve_ik(configuration, tasks, DT, solver, limits=limits)
+    assert relative(ours, theirs) <= SAME
+    step = ours * DT
+    assert abs(step[1]) == pytest.approx(3.0, rel=1e-6)  # the unlimited joint goes all the way
+    assert abs(step[0]) <= 0.5 + 1e-9 and abs(step[2]) <= 0.25 + 1e-9
+    # Two such limits: the second one intersects on its dofs only.
+    limits.append(mink.ConfigurationLimit(model, gain=0.2))
+    ours = solve_ik(configuration, tasks, DT, solver, limits=limits)
+    theirs = mink.solve_ik(configuration, tasks, DT, solver, limits=limits)
+    assert relative(ours, theirs) <= SAME
+    assert abs(ours[0] * DT) <= 0.2 + 1e-9
+
+
+def test_a_model_with_a_free_joint_takes_minks_rows() -> None:
+    """A ConfigurationLimit on a model whose qpos and dofs differ is not a box here."""
+    model = mujoco.MjModel.from_xml_string(FLOATING)
+    assert model.nq != model.nv
+    limit = mink.ConfigurationLimit(model)
+    assert not BoxBounds.takes(limit, model)
+    configuration, tasks = posture(model, 3.0)
+    box, others = split_limits([limit], configuration)
+    assert box.limits == [] and others.limits == [limit]
+    ours = solve_ik(configuration, tasks, DT, "quadprog", limits=[limit])
+    theirs = mink.solve_ik(configuration, tasks, DT, "quadprog", limits=[limit])
+    assert relative(ours, theirs) <= SAME
+
+
+def test_a_posture_without_a_target_raises_minks_error() -> None:
+    model = mujoco.MjModel.from_xml_string(CHAIN)
+    configuration = mink.Configuration(model)
+    with pytest.raises(mink.TargetNotSet):
+        solve_ik(configuration, [mink.PostureTask(model, cost=1.0)], DT, "daqp")
+
+
+class TipPosition(mink.Task):
+    """A mink task with no ``k`` attribute: the residual-less route (its objective)."""
+
+    def __init__(self, model: mujoco.MjModel, target: np.ndarray):
+        super().__init__(cost=np.ones(3), gain=1.0)
+        self.model, self.target = model, target
+        self.site = model.site("tip").id
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return configuration.data.site_xpos[self.site] - self.target
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        jacobian = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, configuration.data, jacobian, None, self.site)
+        return jacobian
+
+
+def test_a_mink_task_without_k_is_solved_through_its_objective() -> None:
+    model = mujoco.MjModel.from_xml_string(CHAIN)
+    configuration = mink.Configuration(model, np.array([0.2, -0.3, 0.1]))
+    task = TipPosition(model, np.array([0.2, 0.1, 0.02]))
+    assert not hasattr(task, "k")
+    ours = solve_ik(configuration, [task], DT, "quadprog", damping=1e-3)
+    theirs = mink.solve_ik(configuration, [task], DT, "quadprog", damping=1e-3)
+    assert relative(ours, theirs) <= SAME and np.abs(ours).max() > 0
+
+
+def test_an_inactive_collision_limit_adds_no_rows(load_robot) -> None:
+    """Geoms far apart: the limit gives no active row, and the solve is the box's alone."""
+    robot = load_robot("shadow_hand")
+    configuration = mink.Configuration(robot.model, robot.initial_q())
+    thumb = [g for g in range(robot.model.ngeom)
+             if "th" in (robot.model.geom(g).name or "")][:1]
+    little = [g for g in range(robot.model.ngeom)
+              if "lf" in (robot.model.geom(g).name or "")][:1]
+    if not thumb or not little:
+        pytest.skip("the built-in hand names no thumb and little-finger geoms")
+    far = mink.CollisionAvoidanceLimit(robot.model, [(thumb, little)],
+                                       collision_detection_distance=1e-4)
+    posture_task = mink.PostureTask(robot.model, cost=1.0)
+    posture_task.set_target(robot.initial_q() + 0.01)
+    limits = [mink.ConfigurationLimit(robot.model), far]
+    box_only = [mink.ConfigurationLimit(robot.model)]
+    ours = solve_ik(configuration, [posture_task], DT, "daqp", limits=limits)
+    np.testing.assert_allclose(ours, solve_ik(configuration, [posture_task], DT, "daqp",
+                                              limits=box_only), rtol=1e-12, atol=1e-14)
+
+
+def test_a_limit_on_one_dof_bounds_that_dof() -> None:
+    model = mujoco.MjModel.from_xml_string(CHAIN.replace(
+        'range="-1 1" limited="true"', 'limited="false"'))
+    limit = mink.ConfigurationLimit(model, gain=0.5)
+    assert limit.indices.tolist() == [2]
+    configuration, tasks = posture(model, 3.0)
+    ours = solve_ik(configuration, tasks, DT, "quadprog", limits=[limit])
+    assert relative(ours, mink.solve_ik(configuration, tasks, DT, "quadprog",
+                                        limits=[limit])) <= SAME
+    np.testing.assert_allclose(ours * DT, [3.0, 3.0, 0.25], rtol=1e-6)
+
+
+class NeverActive(mink.Limit):
+    """A limit that gives no row (mink's inactive Constraint)."""
+
+    def compute_qp_inequalities(self, configuration, dt):
+        return mink.Constraint()
+
+
+def test_a_limit_without_rows_leaves_the_problem_as_it_is() -> None:
+    model = mujoco.MjModel.from_xml_string(CHAIN)
+    configuration, tasks = posture(model, 0.5)
+    limits = [mink.ConfigurationLimit(model), NeverActive()]
+    ours = solve_ik(configuration, tasks, DT, "daqp", limits=limits)
+    assert relative(ours, mink.solve_ik(configuration, tasks, DT, "daqp",
+                                        limits=limits)) <= SAME
