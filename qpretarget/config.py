@@ -369,6 +369,34 @@ def _setting(default: Any = dataclasses.MISSING, check: _Check | None = None,
 # --- the base ---------------------------------------------------------------------------
 
 
+def read_json_file(path: str | Path, what: str, hint: str = "") -> object:
+    """The JSON content of the file ``path``, with errors in the caller's words.
+
+    Args:
+        path: The file.
+        what: How to name the file in a message, e.g. ``"--config run.json"``.
+        hint: What to give instead, appended to the "not JSON" message.
+
+    Raises:
+        InputFileNotFound: There is no such file.
+        InvalidInputFile: The file is not JSON.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "a.json"
+        >>> _ = path.write_text('{"alpha": 0.3}')
+        >>> read_json_file(path, "The file")
+        {'alpha': 0.3}
+    """
+    file = Path(path)
+    if not file.is_file():
+        raise InputFileNotFound(f"{what}: no such file {path} (resolved to {file.resolve()}).")
+    try:
+        return json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InvalidInputFile(f"{what} {path} is not JSON ({error}){hint}.") from None
+
+
 @dataclass(frozen=True)
 class Config:
     """Base of the configurations: checks per field, dict and JSON round trip.
@@ -526,16 +554,7 @@ class Config:
             InputFileNotFound: There is no such file.
             InvalidInputFile: The file is not JSON.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise InputFileNotFound(f"No such configuration file: {path} (resolved to "
-                                    f"{path.resolve()}).")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise InvalidInputFile(f"The configuration file {path} is not JSON ({error}).") \
-                from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_json_file(path, "The configuration file"))
 
     @classmethod
     def coerce(cls: type[ConfigType], value: Any, owner: str | None = None) -> ConfigType:

@@ -12,7 +12,6 @@ from pathlib import Path
 
 from .. import __version__
 from ..exceptions import (
-    InputFileNotFound,
     InvalidInputFile,
     InvalidParameter,
     QPRetargetError,
@@ -124,17 +123,10 @@ CONTROLLER_OPTIONS = ("solver", "iterations", "coupling", "point_frame")
 
 def _read_config(path: str):
     """The RetargeterConfig of a ``--config`` file, and the hpe_rate of a whole settings."""
-    from ..config import RetargeterConfig
+    from ..config import RetargeterConfig, read_json_file
 
-    file = Path(path)
-    if not file.is_file():
-        raise InputFileNotFound(f"--config {path}: no such file (resolved to "
-                                f"{file.resolve()}).")
-    try:
-        data = json.loads(file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise InvalidInputFile(f"--config {path} is not JSON ({error}); give a "
-                               "RetargeterConfig's JSON, or an OUT.npz settings.") from None
+    data = read_json_file(path, "--config", hint="; give a RetargeterConfig's JSON, or an "
+                          "OUT.npz settings")
     hpe_rate = None
     if isinstance(data, dict) and "config" in data:  # a results file's whole settings
         if data["config"] is None:
