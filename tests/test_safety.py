@@ -284,6 +284,8 @@ def test_daqp_failing_on_the_default_path_holds_q(name, how, shadow_ur10,
     def fault_on():
         backend._box_workspace = _fake_daqp_workspace(fail)
         monkeypatch.setattr(daqp, "solve", fail)  # the cold retry fails too
+        # Without DAQP's answers the kept active set would solve these steps alone.
+        monkeypatch.setattr(backend, "_kept", None)
 
     def fault_off():
         monkeypatch.undo()

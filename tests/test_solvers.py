@@ -384,7 +384,11 @@ def test_daqp_warm_start_starts_from_the_previous_active_set(rows: str) -> None:
     # An inactive row sends the solve through the general path rather than the box one.
     extra = {} if rows == "box only" else {"G": np.array([[0.0, 1.0, 0.0]]),
                                           "h": np.array([5.0])}
-    warm, cold = make_backend("daqp"), make_backend("daqp", warm_start=False)
+    # The box path would solve the repeats on the kept active set without DAQP
+    # (test_daqp_box_path_solves_on_the_last_active_set); here DAQP's own warm start is
+    # under test.
+    warm = make_backend("daqp", active_set_first=False)
+    cold = make_backend("daqp", warm_start=False, active_set_first=False)
     assert isinstance(warm, DaqpBackend)
     first = warm.solve(H, c, *BOX, **extra)
     assert first.iterations == 3
@@ -399,6 +403,30 @@ def test_daqp_warm_start_starts_from_the_previous_active_set(rows: str) -> None:
                                atol=1e-12)
     warm.reset()
     assert warm.solve(H, c, *BOX, **extra).iterations == 3
+
+
+def test_daqp_box_path_solves_on_the_last_active_set() -> None:
+    """The first solve goes to DAQP; a repeat with the same active set is one Cholesky
+    solve (iterations 0) with the same answer; a change of active set goes to DAQP again;
+    ``active_set_first=False`` calls DAQP every time."""
+    installed("daqp")
+    H, c, _, expected = KNOWN["box only"]
+    backend = make_backend("daqp")
+    first = backend.solve(H, c, *BOX)
+    assert first.iterations == 3 and first.status != "solved on the last active set"
+    again = backend.solve(H, c, *BOX)
+    check(again, expected, 1e-12)
+    assert (again.iterations, again.status) == (0, "solved on the last active set")
+    assert again.primal_residual == 0.0
+    # A linear term that frees x2 (its multiplier would change sign): DAQP again.
+    moved = np.array([c[0], c[1], -c[2]])
+    other = backend.solve(H, moved, *BOX)
+    reference = make_backend("daqp", active_set_first=False).solve(H, moved, *BOX)
+    assert other.iterations > 0
+    np.testing.assert_allclose(other.x, reference.x, atol=1e-12)
+    always = make_backend("daqp", active_set_first=False)
+    always.solve(H, c, *BOX)
+    assert always.solve(H, c, *BOX).iterations > 0
 
 
 def test_daqp_zero_tolerance_defaults_and_its_cold_retry() -> None:

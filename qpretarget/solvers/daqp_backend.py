@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from .active_set import BoxActiveSet
 from .backend import INFINITE_BOUND, QPBackend, QPResult
 from .registry import register_backend
 
@@ -26,12 +27,21 @@ class DaqpBackend(QPBackend):
     takes for zero; it then regularises on its own and the level-1 solution moved by up to
     5e-4 of the tip error with the warm start (on ``shadow_ur10``). A solve that fails so is
     repeated once, cold, with DAQP's 1e-11 (unless the caller set ``zero_tol``).
+
+    With box bounds only (a weighted IK step), the QP is first solved on the active set
+    of the previous solution, by one Cholesky factorisation
+    (:class:`~qpretarget.solvers.active_set.BoxActiveSet`); when the KKT conditions hold
+    there, that is the QP's solution and DAQP is not called (``iterations`` 0, status
+    ``"solved on the last active set"``). A control loop's active set changes at few
+    steps; at those DAQP solves, and its active set is the next guess.
+    ``active_set_first=False`` calls DAQP always.
     """
 
     finite_when_found = True
     name = "daqp"
 
-    def __init__(self, warm_start: bool = True, **options: Any):
+    def __init__(self, warm_start: bool = True, active_set_first: bool = True,
+                 **options: Any):
         # Without a zero_tol of the caller's, a failed solve is repeated cold with DAQP's
         # own (more robust on degenerate far-target levels, less accurate) 1e-11.
         self._fallback = None if "zero_tol" in options else {**options, "zero_tol": 1e-11}
@@ -43,11 +53,13 @@ class DaqpBackend(QPBackend):
         # A kept workspace needs daqp >= 0.11 (daqp.Model).
         self._has_workspace = hasattr(daqp, "Model")
         self.warm_start = warm_start
+        self.active_set_first = active_set_first
         self._active: np.ndarray | None = None
         self._shape: tuple[int, int, int] | None = None
         self._box_size: int | None = None
         self._box_active: np.ndarray | None = None
         self._box_workspace: object | None = None
+        self._kept: BoxActiveSet | None = None
         self._H_seen: np.ndarray | None = None
         self._H_diagonal = np.zeros(0)
 
@@ -78,6 +90,7 @@ class DaqpBackend(QPBackend):
             self._box = (np.empty(n), np.empty(n), np.zeros(n, dtype=np.intc),
                          np.zeros((0, n)), np.empty((n, n)), np.empty(n), np.empty(n),
                          np.empty(n))
+            self._kept = BoxActiveSet(n) if self.active_set_first else None
             self._box_active = None
             self._box_workspace = None
         bupper, blower, sense, no_rows, scaled_H, scaled_c, excess, below = self._box
@@ -96,6 +109,17 @@ class DaqpBackend(QPBackend):
             check = top + float(c.dot(c)) + float(bupper.sum()) - float(blower.sum())
             if not math.isfinite(check):
                 return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
+        kept = self._kept
+        if kept is not None:
+            started = time.perf_counter()
+            try:
+                x = kept.solve(H, c, lower, upper, top)
+            except Exception:  # noqa: BLE001 - the shortcut gives way to DAQP, which reports
+                x = None
+            if x is not None:
+                self.previous = x
+                return QPResult(x, True, 0, time.perf_counter() - started,
+                                "solved on the last active set", 0.0)
         scale = 1.0 / top if top > 0.0 else 1.0
         np.multiply(H, scale, out=scaled_H)
         np.multiply(c, scale, out=scaled_c)
@@ -136,8 +160,11 @@ class DaqpBackend(QPBackend):
             self._box_active = None
             return QPResult(None, False, int(info.get("iterations", 0)), elapsed,
                             f"exitflag {exitflag}")
+        active = info["lam"] != 0
         if self.warm_start:
-            self._box_active = (info["lam"] != 0).astype(np.intc)
+            self._box_active = active.astype(np.intc)
+        if self._kept is not None:
+            self._kept.remember(x, lower, upper, active)
         self.previous = x
         np.subtract(x, upper, out=excess)
         np.maximum(excess, np.subtract(lower, x, out=below), out=excess)

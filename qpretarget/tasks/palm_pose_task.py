@@ -130,9 +130,10 @@ class PalmPoseTask(Task):
         self.set_position_cost(position_cost)
         self.set_orientation_cost(orientation_cost)
         nv = robot.model.nv
-        self._jacp = np.zeros((3, nv))
-        self._jacr = np.zeros((3, nv))
+        self._jacp, self._jacr = np.zeros((3, nv)), np.zeros((3, nv))
         self._phi = np.zeros(3)
+        self._cost_seen: np.ndarray | None = None
+        self._cost_column = np.zeros((0, 1))
         self._left_inverse = np.zeros((3, 3))
         self._target_quat, self._error_quat = np.zeros(4), np.zeros(4)
 
@@ -180,16 +181,17 @@ class PalmPoseTask(Task):
         data = configuration.data
         self.set_target(data.xpos[self.body_id], data.xmat[self.body_id].reshape(3, 3))
 
-    def _rotation_error(self, configuration: Configuration) -> np.ndarray:
-        """:math:`\\log(R R^{*T})^\\vee` (3,) [rad], a buffer; from quaternions, as
-        :math:`q \\otimes \\bar q^*` is the quaternion of :math:`R R^{*T}`."""
+    def _rotation_error(self, configuration: Configuration, out: np.ndarray) -> np.ndarray:
+        """:math:`\\log(R R^{*T})^\\vee` (3,) [rad], written into ``out``; from quaternions,
+        as :math:`q \\otimes \\bar q^*` is the quaternion of :math:`R R^{*T}`."""
         assert self._rotation is not None
         target, error = self._target_quat, self._error_quat
-        mujoco.mju_mat2Quat(target, np.ascontiguousarray(self._rotation).reshape(9))
+        # reshape copies a rotation that is not contiguous, as MuJoCo needs.
+        mujoco.mju_mat2Quat(target, self._rotation.reshape(9))
         mujoco.mju_negQuat(target, target)
         mujoco.mju_mulQuat(error, configuration.data.xquat[self.body_id], target)
-        mujoco.mju_quat2Vel(self._phi, error, 1.0)  # Picks the shorter of the two rotations.
-        return self._phi
+        mujoco.mju_quat2Vel(out, error, 1.0)  # Picks the shorter of the two rotations.
+        return out
 
     def _error_and_jacobian(self, configuration: Configuration, error: np.ndarray,
                             jacobian: np.ndarray | None) -> None:
@@ -198,15 +200,21 @@ class PalmPoseTask(Task):
             raise TargetNotSet(self.__class__.__name__)
         data = configuration.data
         np.subtract(data.xpos[self.body_id], self._position, out=error[:3])
-        phi = self._rotation_error(configuration)
-        error[3:] = phi
+        # MuJoCo writes into contiguous arrays only: into the caller's where they are (a
+        # solver's row buffer), else into ours and then copied (a hierarchy's strided rows).
+        if error.flags.c_contiguous:
+            phi = self._rotation_error(configuration, error[3:])
+        else:
+            phi = self._rotation_error(configuration, self._phi)
+            error[3:] = phi
         if jacobian is not None:
-            # MuJoCo writes into contiguous buffers; the caller's may be strided views.
-            mujoco.mj_jacBody(configuration.model, data, self._jacp, self._jacr,
-                              self.body_id)
-            jacobian[:3] = self._jacp
-            np.matmul(left_jacobian_inverse(phi, self._left_inverse), self._jacr,
-                      out=jacobian[3:])
+            jacr = self._jacr
+            if jacobian.flags.c_contiguous:
+                mujoco.mj_jacBody(configuration.model, data, jacobian[:3], jacr, self.body_id)
+            else:
+                mujoco.mj_jacBody(configuration.model, data, self._jacp, jacr, self.body_id)
+                jacobian[:3] = self._jacp
+            np.matmul(left_jacobian_inverse(phi, self._left_inverse), jacr, out=jacobian[3:])
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         r"""Compute :math:`e(q) = [p - p^*;\ \log(R R^{*T})^\vee]` of shape (6,).
@@ -247,10 +255,15 @@ class PalmPoseTask(Task):
         """
         self._error_and_jacobian(configuration, errors, rows)
         cost = self.cost
-        rows *= cost[:, None]
-        np.multiply(errors, cost, out=errors)
+        if cost is not self._cost_seen:
+            # A view made once per cost array (set_*_cost write into it; a new array
+            # assigned to .cost is seen here).
+            self._cost_seen, self._cost_column = cost, cost[:, None]
+        rows *= self._cost_column
+        errors *= cost
         errors *= -self.gain
-        return self.lm_damping * float(errors.dot(errors))
+        lm_damping = self.lm_damping
+        return lm_damping * float(errors.dot(errors)) if lm_damping else 0.0
 
     def compute_qp_residual(self, configuration: Configuration
                             ) -> tuple[np.ndarray, np.ndarray, float]:

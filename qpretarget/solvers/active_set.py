@@ -1,0 +1,175 @@
+r"""A box QP solved on the active set of the solve before it: one Cholesky, when it still holds.
+
+For
+
+.. math::
+
+    \min_x \tfrac12 x^T H x + c^T x \quad\text{s.t.}\quad l \le x \le u
+
+and a guess of the active set, the variables at their lower bound :math:`L`, at their upper
+bound :math:`U` and the free rest :math:`F`, the candidate fixes :math:`x_L = l_L`,
+:math:`x_U = u_U` and solves :math:`H_{FF} x_F = -(c_F + H_{FB} x_B)`, written as one
+:math:`n \times n` system with :math:`D` the 0/1 diagonal of :math:`F` and :math:`x_B` the
+fixed values (zero on :math:`F`):
+
+.. math::
+
+    \big(D H D + (I - D)\big)\, x = -D (c + H x_B) + x_B
+
+The candidate is the QP's solution exactly when the KKT conditions hold: it is within the
+bounds, and the multipliers of the fixed bounds, the gradient :math:`g = H x + c`, push
+against them (:math:`g_L \ge 0`, :math:`g_U \le 0`). In a control loop the active set
+changes at few steps, so most solves are one factorisation; at the others the caller's
+solver runs (and its answer's active set is the next guess).
+
+Example:
+    >>> import numpy as np
+    >>> kept = BoxActiveSet(2)
+    >>> H, c = np.eye(2), np.array([-3.0, 0.5])
+    >>> lower, upper = np.full(2, -1.0), np.full(2, 1.0)
+    >>> kept.solve(H, c, lower, upper) is None   # x = (3, -0.5) leaves the box
+    True
+    >>> kept.remember(np.array([1.0, -0.5]), lower, upper)   # the solver's answer
+    >>> kept.solve(H, c, lower, upper).tolist()
+    [1.0, -0.5]
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+#: Pivots of the Cholesky factorisation below this fraction of H's largest diagonal entry
+#: leave the solve to the caller's solver (H is then close to singular).
+PIVOT_TOLERANCE = 1e-12
+
+#: How far a multiplier of a fixed bound may have the wrong sign, relative to H's largest
+#: diagonal entry, and still count as zero (DAQP's own dual tolerance).
+DUAL_TOLERANCE = 1e-12
+
+
+class BoxActiveSet:
+    """The active-set guess of one box QP of ``n`` variables, and the solve on it.
+
+    Buffers are made once; :meth:`solve` allocates only its answer.
+
+    Example:
+        >>> import numpy as np
+        >>> BoxActiveSet(1).solve(np.eye(1), np.array([-0.5]), -np.ones(1),
+        ...                       np.ones(1)).tolist()
+        [0.5]
+    """
+
+    def __init__(self, n: int):
+        self.n = n
+        self.fixed_count = 0
+        self._free = np.ones(n)  # D's diagonal
+        self._fixed = np.zeros(n)  # I - D's diagonal
+        self._is_fixed = np.zeros(n, dtype=bool)
+        self._fixed_values = np.zeros(n)  # x_B, zero on F
+        self._sign = np.zeros(n)  # +1 at a lower bound, -1 at an upper bound, 0 free
+        self._lower_side = np.zeros(n, dtype=bool)
+        self._upper_side = np.zeros(n, dtype=bool)
+        self._keep = np.ones((n, n))  # D 1 1^T D: the entries of H the system keeps
+        self._system = np.empty((n, n))
+        self._system_diagonal = self._system.reshape(-1)[:: n + 1]
+        self._right = np.empty(n)
+        self._checks = np.zeros(2 * n)  # the primal half, then the dual half
+        self._below = np.empty(n)
+        self._negative_sign = np.zeros(n)
+
+    def __getstate__(self) -> dict:
+        # The diagonal is a view of the system buffer; a copy makes its own view of its own
+        # buffer (a pickled view would be a separate array).
+        return {key: value for key, value in self.__dict__.items()
+                if key != "_system_diagonal"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._system_diagonal = self._system.reshape(-1)[:: self.n + 1]
+
+    def forget(self) -> None:
+        """Guess the empty active set (every variable free)."""
+        if self.fixed_count:
+            self._set(np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool))
+
+    def _set(self, at_lower: np.ndarray, at_upper: np.ndarray) -> None:
+        self._lower_side[:] = at_lower
+        self._upper_side[:] = at_upper
+        fixed = np.logical_or(at_lower, at_upper, out=self._is_fixed)
+        self.fixed_count = int(fixed.sum())
+        self._fixed[:] = fixed
+        np.subtract(1.0, self._fixed, out=self._free)
+        np.multiply.outer(self._free, self._free, out=self._keep)
+        self._fixed_values[:] = 0.0
+        self._sign[:] = at_lower
+        self._sign -= at_upper
+        np.negative(self._sign, out=self._negative_sign)
+        self._checks[self.n:] = 0.0
+
+    def remember(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 active: np.ndarray | None = None) -> None:
+        """Take the active set of the solution ``x`` as the guess.
+
+        ``active`` marks the active bounds (a solver's nonzero multipliers), each on the
+        side ``x`` is nearer to; without it, the bounds ``x`` lies on.
+        """
+        if active is None:
+            at_lower = x <= lower
+            at_upper = (x >= upper) & ~at_lower
+        else:
+            at_lower = active & (x - lower <= upper - x)
+            at_upper = active & ~at_lower
+        if (not at_lower.any() and not at_upper.any()) and not self.fixed_count:
+            return
+        if (np.array_equal(at_lower, self._lower_side)
+                and np.array_equal(at_upper, self._upper_side)):
+            return
+        self._set(at_lower, at_upper)
+
+    def solve(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
+              upper: np.ndarray, top: float | None = None) -> np.ndarray | None:
+        """The QP's solution if the guessed active set is its active set, else None.
+
+        ``top`` is H's largest diagonal entry when the caller knows it.
+        """
+        if top is None:
+            top = float(H.diagonal().max())
+        if not top > 0.0:
+            return None
+        system, right = self._system, self._right
+        fixed = self.fixed_count
+        if fixed:
+            values = self._fixed_values
+            # Only the fixed entries are written: the free ones stay zero (set by _set).
+            np.putmask(values, self._lower_side, lower)
+            np.putmask(values, self._upper_side, upper)
+            np.multiply(H, self._keep, out=system)
+            self._system_diagonal += self._fixed
+            H.dot(values, out=right)
+            right += c
+            right *= self._free
+            np.subtract(values, right, out=right)
+        else:
+            system[:] = H
+            np.negative(c, out=right)
+        if mujoco.mju_cholFactor(system, PIVOT_TOLERANCE * top) != self.n:
+            return None
+        # The fixed rows of the system are rows of I with zeros beside them, so the solve
+        # gives the fixed variables their bounds exactly.
+        x = np.empty(self.n)
+        mujoco.mju_cholSolve(x, system, right)
+        # Both KKT tests as one maximum: x - u and l - x (within the bounds), and, at the
+        # fixed bounds, -sign * g - tolerance (the multipliers' signs); all must be <= 0.
+        n, checks = self.n, self._checks
+        np.subtract(x, upper, out=checks[:n])
+        np.maximum(checks[:n], np.subtract(lower, x, out=self._below), out=checks[:n])
+        if fixed:
+            gradient = H.dot(x, out=checks[n:])
+            gradient += c
+            gradient *= self._negative_sign
+            gradient -= DUAL_TOLERANCE * top
+        # max <= 0 also fails on a NaN.
+        if not float(checks.max()) <= 0.0:
+            return None
+        return x
