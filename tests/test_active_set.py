@@ -53,6 +53,23 @@ def test_right_guess_gives_the_solution_and_wrong_guesses_give_none() -> None:
     assert kept.fixed_count == 0 and kept.solve(H, c, lower, upper) is None
 
 
+def test_the_guess_follows_the_solution_and_forget_frees_every_variable() -> None:
+    H, lower, upper = np.eye(2), np.full(2, -1.0), np.full(2, 1.0)
+    kept = BoxActiveSet(2)
+    kept.remember(np.array([-1.0, 0.2]), lower, upper)  # one variable on its lower bound
+    assert kept.fixed_count == 1
+    np.testing.assert_array_equal(kept._sign, [1.0, 0.0])
+    np.testing.assert_allclose(kept.solve(H, np.array([2.0, -0.2]), lower, upper),
+                               [-1.0, 0.2], atol=1e-15)
+    kept.remember(np.array([0.5, 0.2]), lower, upper)  # a solution off the bounds
+    assert kept.fixed_count == 0
+    kept.remember(np.array([1.0, 0.2]), lower, upper)
+    kept.forget()  # every variable free: an interior minimiser is answered
+    assert kept.fixed_count == 0
+    np.testing.assert_allclose(kept.solve(H, np.array([0.1, -0.2]), lower, upper),
+                               [-0.1, 0.2], atol=1e-15)
+
+
 def test_remember_takes_the_side_from_the_solution_with_multipliers() -> None:
     kept = BoxActiveSet(3)
     lower, upper = np.full(3, -1.0), np.full(3, 1.0)
@@ -62,10 +79,12 @@ def test_remember_takes_the_side_from_the_solution_with_multipliers() -> None:
     np.testing.assert_array_equal(kept._sign, [-1.0, 1.0, 0.0])
 
 
-@pytest.mark.parametrize("case", ["singular", "nan", "zero"])
+@pytest.mark.parametrize("case", ["singular", "nearly singular", "nan", "zero"])
 def test_singular_or_non_finite_problems_are_left_to_the_solver(case: str) -> None:
     lower, upper = np.full(2, -1.0), np.full(2, 1.0)
     H, c = np.diag([1.0, 0.0]), np.array([0.1, 0.0])
+    if case == "nearly singular":  # a pivot of 1e-15 of H's scale: below the tolerance
+        H = np.diag([1e3, 1e-12])
     if case == "nan":
         H, c = np.eye(2), np.array([np.nan, 0.0])
     if case == "zero":
@@ -95,20 +114,22 @@ def test_an_answer_is_always_the_qps_solution(seed: int, n: int, scale: float) -
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 30))
 def test_daqp_box_path_gives_daqps_answers_along_a_sequence(seed: int, n: int) -> None:
     """A drifting sequence of box QPs (as in a control loop): with the kept active set the
-    answers are DAQP's to 1e-9 relative, and most are found without DAQP."""
+    answers are DAQP's to 1e-9 relative; a slow drift (few active-set changes) is solved
+    mostly without DAQP."""
     rng = np.random.default_rng(seed)
     H, c, lower, upper = random_box_qp(rng, n)
     ours = make_backend("daqp")
     plain = make_backend("daqp", active_set_first=False)
     kept_answers = 0
-    for _ in range(20):
-        c = c + 0.05 * rng.normal(size=n)
+    for step in range(20):
+        # Fast drift first (the active set changes), then slow (it mostly stays).
+        c = c + (0.05 if step < 10 else 1e-6) * rng.normal(size=n)
         result, reference = ours.solve(H, c, lower, upper), plain.solve(H, c, lower, upper)
         assert result.found and reference.found
         scale = max(float(np.abs(reference.x).max()), 1e-12)
         assert float(np.abs(result.x - reference.x).max()) / scale <= 1e-9
-        kept_answers += result.status == "solved on the last active set"
-    assert kept_answers >= 1
+        kept_answers += step >= 10 and result.status == "solved on the last active set"
+    assert kept_answers >= 8
 
 
 @pytest.mark.skipif("daqp" not in installed_solvers(), reason="daqp is not installed")

@@ -429,6 +429,20 @@ def test_daqp_box_path_solves_on_the_last_active_set() -> None:
     assert always.solve(H, c, *BOX).iterations > 0
 
 
+def test_daqp_settings_reach_the_kept_workspace() -> None:
+    """``iter_limit=1`` on a box QP that takes DAQP 3 iterations: the first solve (DAQP's
+    function) and the repeats (its kept workspace) both stop short, so both fail."""
+    installed("daqp")
+    H, c, _, _ = KNOWN["box only"]
+    # No cold retry (zero_tol given) and no kept active set, so DAQP alone answers.
+    backend = make_backend("daqp", iter_limit=1, zero_tol=1e-15, warm_start=False,
+                           active_set_first=False)
+    assert not backend.solve(H, c, *BOX).found
+    assert backend._box_workspace is not None
+    assert not backend.solve(H, c, *BOX).found
+    assert make_backend("daqp", active_set_first=False).solve(H, c, *BOX).found
+
+
 def test_daqp_zero_tolerance_defaults_and_its_cold_retry() -> None:
     installed("daqp")
     assert make_backend("daqp").options["zero_tol"] == 1e-15

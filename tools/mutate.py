@@ -301,7 +301,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"{mutant.description:24s} | {mutant.source_line}")
             continue
         selection = [str(path), *args.tests, "-x", "-q", "-p", "no:cacheprovider",
-                     "-o", "addopts=--doctest-modules", "--no-header"]
+                     "-o", "addopts=--doctest-modules", "--no-header",
+                     # pytest's assertion rewriter would serve the files named on the command
+                     # line (the module, for its doctests) ahead of the mutant.
+                     "--assert=plain"]
         if args.k:
             selection += ["-k", args.k]
         # Warm the parent: import what every child needs, then fork per mutant.
