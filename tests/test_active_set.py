@@ -111,20 +111,23 @@ def test_an_answer_is_always_the_qps_solution(seed: int, n: int, scale: float) -
 
 @pytest.mark.skipif("daqp" not in installed_solvers(), reason="daqp is not installed")
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 30))
-def test_daqp_box_path_gives_daqps_answers_along_a_sequence(seed: int, n: int) -> None:
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 30), warm_start=st.booleans())
+def test_daqp_box_path_gives_daqps_answers_along_a_sequence(seed: int, n: int,
+                                                           warm_start: bool) -> None:
     """A drifting sequence of box QPs (as in a control loop): with the kept active set the
     answers are DAQP's to 1e-9 relative; a slow drift (few active-set changes) is solved
     mostly without DAQP."""
     rng = np.random.default_rng(seed)
     H, c, lower, upper = random_box_qp(rng, n)
-    ours = make_backend("daqp")
-    plain = make_backend("daqp", active_set_first=False)
+    # warm_start=False is qp-weighted's setting, True qp-hierarchy's.
+    ours = make_backend("daqp", warm_start=warm_start)
     kept_answers = 0
     for step in range(20):
         # Fast drift first (the active set changes), then slow (it mostly stays).
         c = c + (0.05 if step < 10 else 1e-6) * rng.normal(size=n)
-        result, reference = ours.solve(H, c, lower, upper), plain.solve(H, c, lower, upper)
+        # The reference is a new back-end each time: DAQP's function, no kept state.
+        reference = make_backend("daqp", active_set_first=False).solve(H, c, lower, upper)
+        result = ours.solve(H, c, lower, upper)
         assert result.found and reference.found
         scale = max(float(np.abs(reference.x).max()), 1e-12)
         assert float(np.abs(result.x - reference.x).max()) / scale <= 1e-9

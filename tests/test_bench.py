@@ -33,6 +33,8 @@ def test_rows_hold_the_contract_keys_and_agree_with_each_other():
         assert np.isfinite(row["tip_error_mm"])
     weighted = rows[1]
     assert weighted["same_solution_rel"] < 1e-6
+    # DAQP's box path answers most steps of a smooth stream on the kept active set.
+    assert 0.5 < weighted["kept_active_set"] <= 1.0
     # The same QP gives the same motion, so the same tracking error.
     assert np.isclose(weighted["tip_error_mm"], mink_row["tip_error_mm"], rtol=1e-6)
     assert np.isclose(rows[2]["versus_weighted"], rows[2]["median_us"] / weighted["median_us"])

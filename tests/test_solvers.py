@@ -176,7 +176,11 @@ def test_known_qp(solver: str, route: str, problem: str, scale: float) -> None:
     H, c, constraints, expected = KNOWN[problem]
     result = backend.solve(scale * H, scale * c, *BOX, **constraints)
     check(result, expected, atol(solver, route))
-    assert result.solve_time > 0.0 and result.status
+    assert 0.0 < result.solve_time < 1.0 and result.status
+    # A repeat (DAQP's box path answers it on the kept active set) is timed the same way.
+    again = backend.solve(scale * H, scale * c, *BOX, **constraints)
+    check(again, expected, atol(solver, route))
+    assert 0.0 < again.solve_time < 1.0
     # The reported residual is the constraint violation of x, by hand, and that is small.
     assert result.primal_residual == pytest.approx(
         residual_by_hand(result.x, *BOX, **constraints), rel=1e-12, abs=1e-15)
@@ -277,6 +281,32 @@ def test_non_finite_problem_is_not_found(solver: str, route: str, case: str,
     result = backend.solve(**problem)
     assert not result.found and result.x is None
     assert "NaN or infinite" in result.status
+
+
+NON_FINITE_BOX = {f"{entry} {value}": (entry, value) for entry in ("H", "c", "lower", "upper")
+                  for value in (math.nan, math.inf)
+                  # An infinite bound is no bound, not an error.
+                  if not (value == math.inf and entry in ("lower", "upper"))}
+
+
+@pytest.mark.parametrize("case", sorted(NON_FINITE_BOX))
+@pytest.mark.parametrize("route", ROUTES)
+@pytest.mark.parametrize("solver", INSTALLED)
+def test_non_finite_box_problem_is_not_found(solver: str, route: str, case: str) -> None:
+    """The box-only problem (DAQP's box path, with its kept active set warm from a good
+    solve first): a NaN or infinite entry is refused, and the back-end works afterwards."""
+    backend = backend_for(solver, route)
+    H, c, _, expected = KNOWN["box only"]
+    check(backend.solve(H, c, *BOX), expected, atol(solver, route))
+    entry, value = NON_FINITE_BOX[case]
+    problem = {"H": H.copy(), "c": c.copy(), "lower": BOX[0].copy(), "upper": BOX[1].copy()}
+    problem[entry].reshape(-1)[0] = value
+    result = backend.solve(**problem)
+    assert not result.found and result.x is None
+    if route == "adapter":
+        assert "NaN or infinite" in result.status
+        assert (result.iterations, result.solve_time) == (0, 0.0)  # refused, not solved
+    check(backend.solve(H, c, *BOX), expected, atol(solver, route))
 
 
 def test_nan_solution_is_not_found() -> None:
@@ -441,6 +471,33 @@ def test_daqp_settings_reach_the_kept_workspace() -> None:
     assert backend._box_workspace is not None
     assert not backend.solve(H, c, *BOX).found
     assert make_backend("daqp", active_set_first=False).solve(H, c, *BOX).found
+
+
+@pytest.mark.parametrize("rows", ["box only", "with a row"])
+def test_daqp_repeats_a_failed_solve_cold_with_its_own_zero_tolerance(rows: str,
+                                                                      monkeypatch) -> None:
+    """A first answer of "failed" from DAQP is followed by one more solve from an empty
+    working set with zero_tol 1e-11, whose answer counts."""
+    installed("daqp")
+    import daqp
+
+    H, c, _, expected = KNOWN["box only"]
+    extra = {} if rows == "box only" else {"G": np.array([[0.0, 1.0, 0.0]]),
+                                          "h": np.array([5.0])}
+    calls = []
+
+    def first_fails(*args, **options):
+        calls.append((options.get("zero_tol"), np.array(args[5])))
+        if len(calls) == 1:
+            return np.zeros(3), 0.0, -1, {"iterations": 7, "lam": np.zeros(len(args[3]))}
+        return daqp.solve(*args, **options)
+
+    backend = make_backend("daqp", active_set_first=False)
+    monkeypatch.setattr(backend, "_daqp", types.SimpleNamespace(solve=first_fails,
+                                                                Model=daqp.Model))
+    check(backend.solve(H, c, *BOX, **extra), expected, 1e-12)
+    assert [zero_tol for zero_tol, _ in calls] == [1e-15, 1e-11]
+    assert not (calls[1][1] & 1).any()  # cold: no constraint marked active
 
 
 def test_daqp_zero_tolerance_defaults_and_its_cold_retry() -> None:

@@ -38,6 +38,7 @@ from ..control import Controller, QPController, make_controller
 from ..keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
 from ..models import RobotModel, load_model
 from ..solvers import installed_solvers, solve_ik
+from ..solvers.active_set import SOLVED_ON_KEPT_ACTIVE_SET
 from ..targets import Targets
 
 #: QP solvers the benchmark knows how to compare (others of qpsolvers work too).
@@ -192,7 +193,9 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
     solver does not say), ``tip_error_mm`` / ``points_error_mm`` (mean over the measured
     steps, fingertips / all ten points), ``violations`` (joint entries outside the limits),
     ``failed_solves``, ``projected_solves``, ``same_solution_rel`` (qp-weighted only:
-    largest |Δq − Δq_mink| / |Δq_mink| over checked steps), ``versus_weighted``
+    largest |Δq − Δq_mink| / |Δq_mink| over checked steps), ``kept_active_set``
+    (qp-weighted only: the share of measured steps DAQP's box path answered on the kept
+    active set, :mod:`qpretarget.solvers.active_set`), ``versus_weighted``
     (qp-hierarchy only: its median over qp-weighted's), ``cpu``, ``versions``.
 
     The warnings filters are as they were when it returns.
@@ -228,6 +231,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
             violations = dict.fromkeys(controllers, 0)
             q_log = {name: np.zeros((steps, robot.nq)) for name in controllers}
             worst_difference = 0.0
+            kept = dict.fromkeys(controllers, 0)
             # Blocks of steps per controller, in turn: each controller runs as it would in a
             # loop of its own (warm caches), while slow drifts of the machine's speed still
             # hit every controller alike.
@@ -235,6 +239,8 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                 controller = built[name]
                 for k in block_steps:
                     q[name], elapsed = timed_step(controller, q[name], stream[k], dt)
+                    if k >= warmup and name == "qp-weighted":
+                        kept[name] += controller.last_status == SOLVED_ON_KEPT_ACTIVE_SET
                     if k >= warmup:
                         # The first steps of a block pay for the switch from the other
                         # controllers (cold caches), not for this one.
@@ -277,6 +283,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                 }
                 if name == "qp-weighted":
                     row["same_solution_rel"] = worst_difference
+                    row["kept_active_set"] = kept[name] / steps
                 if name == "qp-hierarchy":
                     row["versus_weighted"] = median / weighted_median
                 rows.append(row)
@@ -428,6 +435,8 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         notes = []
         if "same_solution_rel" in row:
             notes.append(f"same as mink: {row['same_solution_rel']:.1e}")
+        if row.get("kept_active_set"):
+            notes.append(f"{100 * row['kept_active_set']:.0f} % on the kept active set")
         if "versus_weighted" in row:
             notes.append(f"{row['versus_weighted']:.2f}x qp-weighted")
         if row["failed_solves"]:

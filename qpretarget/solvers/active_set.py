@@ -43,6 +43,9 @@ import numpy as np
 #: leave the solve to the caller's solver (H is then close to singular).
 PIVOT_TOLERANCE = 1e-12
 
+#: The status of a solve answered on the kept active set (``QPResult.status``).
+SOLVED_ON_KEPT_ACTIVE_SET = "solved on the last active set"
+
 #: How far a multiplier of a fixed bound may have the wrong sign, relative to H's largest
 #: diagonal entry, and still count as zero (DAQP's own dual tolerance).
 DUAL_TOLERANCE = 1e-12

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .active_set import BoxActiveSet
+from .active_set import SOLVED_ON_KEPT_ACTIVE_SET, BoxActiveSet
 from .backend import INFINITE_BOUND, QPBackend, QPResult
 from .registry import register_backend
 
@@ -119,7 +119,7 @@ class DaqpBackend(QPBackend):
             if x is not None:
                 self.previous = x
                 return QPResult(x, True, 0, time.perf_counter() - started,
-                                "solved on the last active set", 0.0)
+                                SOLVED_ON_KEPT_ACTIVE_SET, 0.0)
         scale = 1.0 / top if top > 0.0 else 1.0
         np.multiply(H, scale, out=scaled_H)
         np.multiply(c, scale, out=scaled_c)
