@@ -345,13 +345,18 @@ def test_every_registered_backend_has_a_crash_injection() -> None:
 
 @pytest.mark.parametrize("route", ROUTES)
 @pytest.mark.parametrize("solver", INSTALLED)
-def test_exception_inside_the_solver_is_a_failed_solve(solver: str, route: str) -> None:
+@pytest.mark.parametrize("rows", ["box only", "with a row"])
+def test_exception_inside_the_solver_is_a_failed_solve(solver: str, route: str,
+                                                       rows: str) -> None:
     backend = backend_for(solver, route)
     RAISING[type(backend)](backend)
     # A bound is active at the solution, so OSQP's back-end calls OSQP (it solves a problem
-    # with none active itself).
-    result = backend.solve(np.eye(3), np.full(3, -2.0), *BOX)
-    assert not result.found and result.x is None
+    # with none active itself). The row sends DAQP's back-end down its general path.
+    extra = {} if rows == "box only" else {"G": np.array([[0.0, 1.0, 0.0]]),
+                                          "h": np.array([5.0])}
+    result = backend.solve(np.eye(3), np.full(3, -2.0), *BOX, **extra)
+    assert isinstance(result, QPResult)
+    assert not result.found and result.x is None and result.iterations == 0
     assert "injected solver crash" in result.status
 
 

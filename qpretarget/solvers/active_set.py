@@ -94,20 +94,20 @@ class BoxActiveSet:
     def forget(self) -> None:
         """Guess the empty active set (every variable free)."""
         if self.fixed_count:
-            self._set(np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool))
+            self._set(np.zeros(self.n))
 
-    def _set(self, at_lower: np.ndarray, at_upper: np.ndarray) -> None:
-        self._lower_side[:] = at_lower
-        self._upper_side[:] = at_upper
-        fixed = np.logical_or(at_lower, at_upper, out=self._is_fixed)
-        self.fixed_count = int(fixed.sum())
-        self._fixed[:] = fixed
+    def _set(self, sign: np.ndarray) -> None:
+        """Take ``sign`` (+1 at a lower bound, -1 at an upper bound, 0 free) as the guess."""
+        self._sign[:] = sign
+        np.negative(sign, out=self._negative_sign)
+        np.greater(sign, 0.0, out=self._lower_side)
+        np.less(sign, 0.0, out=self._upper_side)
+        np.not_equal(sign, 0.0, out=self._is_fixed)
+        self.fixed_count = int(np.count_nonzero(self._is_fixed))
+        np.abs(sign, out=self._fixed)
         np.subtract(1.0, self._fixed, out=self._free)
         np.multiply.outer(self._free, self._free, out=self._keep)
         self._fixed_values[:] = 0.0
-        self._sign[:] = at_lower
-        self._sign -= at_upper
-        np.negative(self._sign, out=self._negative_sign)
         self._checks[self.n:] = 0.0
 
     def remember(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -118,17 +118,13 @@ class BoxActiveSet:
         side ``x`` is nearer to; without it, the bounds ``x`` lies on.
         """
         if active is None:
-            at_lower = x <= lower
-            at_upper = (x >= upper) & ~at_lower
-        else:
-            at_lower = active & (x - lower <= upper - x)
-            at_upper = active & ~at_lower
-        if (not at_lower.any() and not at_upper.any()) and not self.fixed_count:
-            return
-        if (np.array_equal(at_lower, self._lower_side)
-                and np.array_equal(at_upper, self._upper_side)):
-            return
-        self._set(at_lower, at_upper)
+            active = (x <= lower) | (x >= upper)
+        if not self.fixed_count and not active.any():
+            return  # free before and after: the common case costs one test
+        sign = np.where(x - lower <= upper - x, 1.0, -1.0)
+        sign *= active
+        if not (sign == self._sign).all():
+            self._set(sign)
 
     def solve(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
               upper: np.ndarray, top: float | None = None) -> np.ndarray | None:
