@@ -13,6 +13,8 @@ machine's drifts of speed hit both alike. Two runs of the same code in two proce
 minute apart, differed here by up to 70 % at the median (69 against 119 us a step); the
 same code on both sides of this tool, by 0-4 % at the median and up to 17 % at the p99.
 It prints the median, p90 and p99 of each side and their ratios (working tree over base).
+The working tree's side is the ``qpretarget`` that Python imports: run the tool with this
+checkout's own venv (an editable install of another checkout would stand in for it).
 
 Exit status: 0 after a run, 2 on bad arguments.
 """
