@@ -256,6 +256,32 @@ def test_an_ik_solver_honours_an_edit_of_every_task(kind: str, edit: str, load_r
 
 
 @pytest.mark.parametrize("kind, edit", EDIT_CASES)
+def test_a_copied_solver_honours_an_edit_of_its_copied_task(kind: str, edit: str,
+                                                            load_robot) -> None:
+    """A copy (pickle, as a worker process gets it) of a solver that has solved: its own
+    copy of the task takes the edit (a view kept from before the copy would not see it),
+    and the original, unedited, steps as before."""
+    import pickle
+
+    robot = robot_for(kind, load_robot)
+    configuration, goal, others = context(robot, seed=1)
+    params, apply = KINDS[kind].edits[edit]
+    task = KINDS[kind].build(robot, goal)
+    solver = IKSolver(configuration, with_task(others, task), solver=SOLVER)
+    before = solver.solve(DT)
+    twin = pickle.loads(pickle.dumps(solver))
+    twin_task = twin.tasks[3]
+    assert twin_task is not task
+    if refused(apply, twin_task):
+        return
+    after = twin.solve(DT)
+    fresh_task = KINDS[kind].build(robot, goal, **params)
+    fresh = IKSolver(configuration, with_task(others, fresh_task), solver=SOLVER).solve(DT)
+    assert relative(after, fresh) <= SAME
+    assert relative(solver.solve(DT), before) <= SAME
+
+
+@pytest.mark.parametrize("kind, edit", EDIT_CASES)
 def test_solve_ik_honours_an_edit_between_calls(kind: str, edit: str, load_robot) -> None:
     """``solve_ik`` keeps its solver for the same objects: the edit must still count."""
     robot = robot_for(kind, load_robot)

@@ -132,8 +132,6 @@ class PalmPoseTask(Task):
         nv = robot.model.nv
         self._jacp, self._jacr = np.zeros((3, nv)), np.zeros((3, nv))
         self._phi = np.zeros(3)
-        self._cost_seen: np.ndarray | None = None
-        self._cost_column = np.zeros((0, 1))
         self._left_inverse = np.zeros((3, 3))
         self._target_quat, self._error_quat = np.zeros(4), np.zeros(4)
 
@@ -255,11 +253,7 @@ class PalmPoseTask(Task):
         """
         self._error_and_jacobian(configuration, errors, rows)
         cost = self.cost
-        if cost is not self._cost_seen:
-            # A view made once per cost array (set_*_cost write into it; a new array
-            # assigned to .cost is seen here).
-            self._cost_seen, self._cost_column = cost, cost[:, None]
-        rows *= self._cost_column
+        rows *= cost[:, None]
         errors *= cost
         errors *= -self.gain
         lm_damping = self.lm_damping
