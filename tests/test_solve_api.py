@@ -655,3 +655,93 @@ def test_hierarchy_raises_no_solution_found_when_level_1_fails(solver: str,
         result = HierarchicalIKSolver(configuration, [[tip]], constraints=[coupling],
                                       solver=solver).compute_step(DT)
     assert not result.found and result.x is None and result.level_solutions == []
+
+
+def _daqp_levels(load_robot):
+    """A hand's three-level hierarchy (tips / DIPs / posture) on DAQP at a random case."""
+    if "daqp" not in INSTALLED:
+        pytest.skip("QP solver daqp is not installed: pip install qpsolvers[daqp]")
+    robot = load_robot("shadow_hand")
+    rng = np.random.default_rng(3)
+    q, goal, _, _ = next(hierarchy_cases(robot, 1, seed=3))
+    levels = build_levels(robot, "hand", goal, False, rng)
+    configuration = mink.Configuration(robot.model, q)
+    solver = HierarchicalIKSolver(configuration, [levels.first, levels.dips, [levels.posture]],
+                                  solver="daqp", damping=DAMPING)
+    return solver
+
+
+def _recorded(backend) -> list:
+    """Every result ``backend.solve`` returns, in order (the solve itself unchanged)."""
+    seen, solve = [], backend.solve
+
+    def recording(*problem):
+        result = solve(*problem)
+        seen.append(result)
+        return result
+
+    backend.solve = recording
+    return seen
+
+
+def test_hierarchy_result_sums_its_levels(load_robot) -> None:
+    """iterations and solve_time are the sums over the levels' solves; the step is the last
+    level's; nothing was retried or projected on this reachable case."""
+    solver = _daqp_levels(load_robot)
+    solver.compute_step(DT)  # warm every level
+    seen = [_recorded(backend) for backend in solver.backends]
+    result = solver.compute_step(DT)
+    outcomes = [results[-1] for results in seen]
+    assert all(len(results) == 1 for results in seen)
+    assert result.found and len(result.level_solutions) == 3
+    assert result.iterations == sum(outcome.iterations for outcome in outcomes) > 0
+    assert result.solve_time == pytest.approx(sum(o.solve_time for o in outcomes), rel=1e-12)
+    assert result.solve_time > 0.0
+    np.testing.assert_array_equal(result.x, result.level_solutions[-1])
+    assert (result.failed_levels, result.basis_retries, result.projected) == (0, 0, False)
+    assert result.box_excess == 0.0 and 0.0 <= result.primal_residual <= 1e-9
+
+
+def test_hierarchy_solves_a_level_daqp_refuses_again_on_a_basis(load_robot) -> None:
+    """DAQP takes the kept rows as they are (dependent ones included); when it calls a
+    lower level infeasible, the level is solved again on an orthonormal basis of the same
+    rows: the same constraint set, so the same step, and counted in basis_retries."""
+    from qpretarget.solvers import QPResult
+
+    solver = _daqp_levels(load_robot)
+    expected = solver.compute_step(DT)
+    backend = solver.backends[1]
+    solve, calls = backend.solve, []
+
+    def refuses_the_raw_rows(H, c, lower, upper, A=None, b=None, G=None, h=None):
+        calls.append(A.shape[0])
+        if len(calls) == 1:
+            return QPResult(None, False, 4, 1e-6, "exitflag -1")
+        return solve(H, c, lower, upper, A, b, G, h)
+
+    backend.solve = refuses_the_raw_rows
+    others = [_recorded(solver.backends[level]) for level in (0, 2)]
+    retried = _recorded(backend)  # records what refuses_the_raw_rows returns
+    result = solver.compute_step(DT)
+    assert result.found and result.failed_levels == 0 and result.basis_retries == 1
+    outcomes = [*retried, *(seen[-1] for seen in others)]
+    assert len(retried) == 2 and not retried[0].found and retried[1].found
+    # Both attempts of the retried level count, the refused one's 4 iterations included.
+    assert result.iterations == sum(outcome.iterations for outcome in outcomes)
+    assert result.solve_time == pytest.approx(sum(o.solve_time for o in outcomes), rel=1e-12)
+    # The retry's rows are a basis of the first call's: as many as their rank.
+    kept = solver._rows[: solver._levels[0][2]]
+    assert calls == [kept.shape[0], np.linalg.matrix_rank(kept, tol=1e-9 * np.linalg.norm(kept, 2))]
+    for ours, reference in zip(result.level_solutions, expected.level_solutions, strict=True):
+        np.testing.assert_allclose(ours, reference, rtol=0.0,
+                                   atol=1e-9 * max(np.abs(reference).max(), 1e-12))
+
+
+def test_hierarchy_reset_starts_every_level_cold(load_robot) -> None:
+    solver = _daqp_levels(load_robot)
+    solver.compute_step(DT)
+    assert all(backend._box_size is not None or backend._shape is not None
+               for backend in solver.backends)
+    solver.reset()
+    assert all(backend._box_size is None and backend._shape is None
+               and backend._active is None for backend in solver.backends)
