@@ -232,26 +232,51 @@ def robot_for(kind: str, load_robot) -> RobotModel:
     return load_robot("shadow_ur10" if KINDS[kind].arm_only else "shadow_hand")
 
 
+@dataclass
+class EditCase:
+    """One task of ``kind`` solved among the others by an IKSolver, before ``edit``."""
+
+    kind: str
+    robot: RobotModel
+    configuration: mink.Configuration
+    goal: mink.Configuration
+    others: list
+    params: dict
+    apply: Callable
+    task: mink.Task
+    solver: IKSolver
+    before: np.ndarray
+
+    @classmethod
+    def solved(cls, kind: str, edit: str, load_robot) -> EditCase:
+        robot = robot_for(kind, load_robot)
+        configuration, goal, others = context(robot, seed=1)
+        params, apply = KINDS[kind].edits[edit]
+        task = KINDS[kind].build(robot, goal)
+        solver = IKSolver(configuration, with_task(others, task), solver=SOLVER)
+        return cls(kind, robot, configuration, goal, others, params, apply, task, solver,
+                   solver.solve(DT))
+
+    def fresh(self) -> np.ndarray:
+        """The step of a solver built on a task that had the edited value from the start."""
+        task = KINDS[self.kind].build(self.robot, self.goal, **self.params)
+        return IKSolver(self.configuration, with_task(self.others, task),
+                        solver=SOLVER).solve(DT)
+
+
 @pytest.mark.parametrize("kind, edit", EDIT_CASES)
 def test_an_ik_solver_honours_an_edit_of_every_task(kind: str, edit: str, load_robot) -> None:
-    robot = robot_for(kind, load_robot)
-    configuration, goal, others = context(robot, seed=1)
-    params, apply = KINDS[kind].edits[edit]
-    task = KINDS[kind].build(robot, goal)
-    solver = IKSolver(configuration, with_task(others, task), solver=SOLVER)
-    before = solver.solve(DT)
-    cost = np.array(task.cost)
-    if refused(apply, task):
-        np.testing.assert_array_equal(task.cost, cost)
-        assert relative(solver.solve(DT), before) <= SAME
+    case = EditCase.solved(kind, edit, load_robot)
+    cost = np.array(case.task.cost)
+    if refused(case.apply, case.task):
+        np.testing.assert_array_equal(case.task.cost, cost)
+        assert relative(case.solver.solve(DT), case.before) <= SAME
         return
-    after = solver.solve(DT)
-    fresh_task = KINDS[kind].build(robot, goal, **params)
-    fresh = IKSolver(configuration, with_task(others, fresh_task), solver=SOLVER).solve(DT)
-    assert relative(after, fresh) <= SAME
-    assert relative(after, before) > DIFFERENT, "the edit changed nothing: a void case"
+    after = case.solver.solve(DT)
+    assert relative(after, case.fresh()) <= SAME
+    assert relative(after, case.before) > DIFFERENT, "the edit changed nothing: a void case"
     # mink, given the edited task, agrees (the equality of the routes is test_solve_api's).
-    theirs = mink.solve_ik(configuration, with_task(others, task), DT, SOLVER)
+    theirs = mink.solve_ik(case.configuration, with_task(case.others, case.task), DT, SOLVER)
     assert relative(after, theirs) <= 1e-9
 
 
@@ -263,22 +288,14 @@ def test_a_copied_solver_honours_an_edit_of_its_copied_task(kind: str, edit: str
     and the original, unedited, steps as before."""
     import pickle
 
-    robot = robot_for(kind, load_robot)
-    configuration, goal, others = context(robot, seed=1)
-    params, apply = KINDS[kind].edits[edit]
-    task = KINDS[kind].build(robot, goal)
-    solver = IKSolver(configuration, with_task(others, task), solver=SOLVER)
-    before = solver.solve(DT)
-    twin = pickle.loads(pickle.dumps(solver))
+    case = EditCase.solved(kind, edit, load_robot)
+    twin = pickle.loads(pickle.dumps(case.solver))
     twin_task = twin.tasks[3]
-    assert twin_task is not task
-    if refused(apply, twin_task):
+    assert twin_task is not case.task
+    if refused(case.apply, twin_task):
         return
-    after = twin.solve(DT)
-    fresh_task = KINDS[kind].build(robot, goal, **params)
-    fresh = IKSolver(configuration, with_task(others, fresh_task), solver=SOLVER).solve(DT)
-    assert relative(after, fresh) <= SAME
-    assert relative(solver.solve(DT), before) <= SAME
+    assert relative(twin.solve(DT), case.fresh()) <= SAME
+    assert relative(case.solver.solve(DT), case.before) <= SAME
 
 
 @pytest.mark.parametrize("kind, edit", EDIT_CASES)
