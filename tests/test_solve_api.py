@@ -745,3 +745,30 @@ def test_hierarchy_reset_starts_every_level_cold(load_robot) -> None:
     solver.reset()
     assert all(backend._box_size is None and backend._shape is None
                and backend._active is None for backend in solver.backends)
+
+
+@pytest.mark.parametrize("level", [0, 1])
+def test_hierarchy_reports_a_level_answer_it_projected(level: int, load_robot) -> None:
+    """A level's answer 1e-6 outside its box bounds (an inaccurate solver's) is clipped
+    into them, and the result says so: projected, the excess, and at level 1 the primal
+    residual; an answer inside them reports none."""
+    solver = _daqp_levels(load_robot)
+    clean = solver.compute_step(DT)
+    assert not clean.projected and clean.box_excess == 0.0
+    backend = solver.backends[level]
+    solve = backend.solve
+
+    def outside(*problem):
+        result = solve(*problem)
+        upper = problem[3]
+        result.x = result.x.copy()
+        result.x[0] = upper[0] + 1e-6
+        return result
+
+    backend.solve = outside
+    result = solver.compute_step(DT)
+    assert result.found and result.projected
+    assert result.box_excess == pytest.approx(1e-6, rel=1e-3)
+    assert result.primal_residual == (pytest.approx(1e-6, rel=1e-3) if level == 0 else
+                                      pytest.approx(clean.primal_residual, abs=1e-12))
+    assert np.all(result.x <= solver.upper) and np.all(result.x >= solver.lower)
