@@ -185,7 +185,58 @@ class LowPassFilter:
         return self._state.copy()
 
 
-class PoseLowPassFilter:
+class _QuaternionPoseFilter:
+    """Eq. 2 on a pose: the position by :class:`LowPassFilter`, the rotation as a unit
+    quaternion moved towards each reading by :meth:`_blend` (each subclass's rule).
+
+    The state, the checks and the first reading are handled here, once.
+    """
+
+    def __init__(self, alpha: float) -> None:
+        self.alpha = _check_alpha(alpha)
+        self._position = LowPassFilter(self.alpha)  # eq. 2, as the keypoints
+        self._quaternion: np.ndarray | None = None
+
+    @property
+    def value(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The filtered (position (3,) [m], rotation (3, 3)), or None before the first pose."""
+        if self._quaternion is None:
+            return None
+        return self._position.value, _rotation_matrix(self._quaternion)
+
+    def reset(self) -> None:
+        """Forget the state; the next pose initialises the filter again."""
+        self._position.reset()
+        self._quaternion = None
+
+    def _blend(self, reading: np.ndarray) -> np.ndarray:
+        """The new unit quaternion from the old one and a reading (both (4,), wxyz)."""
+        raise NotImplementedError
+
+    def update(self, position: ArrayLike, rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Feed one pose reading and return the filtered (position, rotation matrix).
+
+        Args:
+            position: Position (3,) [m] (or HPE units; the filter does not care).
+            rotation: Proper rotation matrix (3, 3).
+
+        Raises:
+            NonFiniteInput: The position or rotation holds NaN or infinity.
+            InvalidRotation: ``rotation`` is not orthonormal with det +1.
+        """
+        # Validate both parts before touching either state, so a bad rotation cannot leave
+        # the position filtered and the rotation not.
+        position_reading = _position_reading(position)
+        reading = _proper_rotation(rotation)
+        filtered_position = self._position.update(position_reading)
+        if self._quaternion is None or self.alpha == 1.0:
+            self._quaternion = reading
+        else:
+            self._quaternion = self._blend(reading)
+        return filtered_position, _rotation_matrix(self._quaternion)
+
+
+class PoseLowPassFilter(_QuaternionPoseFilter):
     r"""Eq. 2 applied to a rigid pose: position linearly, rotation by slerp.
 
     The paper filters the hand base pose "the same way" as the keypoints. Averaging rotation
@@ -222,59 +273,29 @@ class PoseLowPassFilter:
     """
 
     def __init__(self, alpha: float) -> None:
-        self.alpha = _check_alpha(alpha)
-        self._position = LowPassFilter(self.alpha)
-        self._quaternion: np.ndarray | None = None
+        super().__init__(alpha)
         self._work = np.empty((3, 4))  # conjugate, relative and step quaternions
         self._rotvec = np.empty(3)
 
-    @property
-    def value(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The filtered (position (3,) [m], rotation (3, 3)), or None before the first pose."""
-        if self._quaternion is None:
-            return None
-        return self._position.value, _rotation_matrix(self._quaternion)
-
-    def reset(self) -> None:
-        """Forget the state; the next pose initialises the filter again."""
-        self._position.reset()
-        self._quaternion = None
-
-    def update(self, position: ArrayLike, rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Feed one pose reading and return the filtered (position, rotation matrix).
-
-        Args:
-            position: Position (3,) [m] (or HPE units; the filter does not care).
-            rotation: Proper rotation matrix (3, 3).
-
-        Raises:
-            NonFiniteInput: The position or rotation holds NaN or infinity.
-            InvalidRotation: ``rotation`` is not orthonormal with det +1.
-        """
-        # Validate both parts before touching either state, so a bad rotation cannot leave
-        # the position filtered and the rotation not.
-        position_reading = _position_reading(position)
-        reading = _proper_rotation(rotation)
-        filtered_position = self._position.update(position_reading)
-        if self._quaternion is None or self.alpha == 1.0:
-            self._quaternion = reading
-        else:
-            conjugate, relative, step = self._work
-            mujoco.mju_negQuat(conjugate, self._quaternion)
-            mujoco.mju_mulQuat(relative, conjugate, reading)
-            mujoco.mju_quat2Vel(self._rotvec, relative, 1.0)  # log, the shorter way
-            self._rotvec *= self.alpha
-            angle = float(np.linalg.norm(self._rotvec))
-            if angle > 0.0:
-                mujoco.mju_axisAngle2Quat(step, self._rotvec / angle, angle)
-                quaternion = np.empty(4)
-                mujoco.mju_mulQuat(quaternion, self._quaternion, step)
-                mujoco.mju_normalize4(quaternion)
-                self._quaternion = quaternion
-        return filtered_position, _rotation_matrix(self._quaternion)
+    def _blend(self, reading: np.ndarray) -> np.ndarray:
+        """Slerp from the old quaternion towards ``reading`` by the fraction alpha."""
+        assert self._quaternion is not None
+        conjugate, relative, step = self._work
+        mujoco.mju_negQuat(conjugate, self._quaternion)
+        mujoco.mju_mulQuat(relative, conjugate, reading)
+        mujoco.mju_quat2Vel(self._rotvec, relative, 1.0)  # log, the shorter way
+        self._rotvec *= self.alpha
+        angle = float(np.linalg.norm(self._rotvec))
+        if angle == 0.0:
+            return self._quaternion
+        mujoco.mju_axisAngle2Quat(step, self._rotvec / angle, angle)
+        quaternion = np.empty(4)
+        mujoco.mju_mulQuat(quaternion, self._quaternion, step)
+        mujoco.mju_normalize4(quaternion)
+        return quaternion
 
 
-class LinearQuaternionPoseFilter:
+class LinearQuaternionPoseFilter(_QuaternionPoseFilter):
     r"""Eq. 2 on the palm pose as the authors' code applies it: quaternions blended linearly.
 
     .. math::
@@ -308,43 +329,15 @@ class LinearQuaternionPoseFilter:
         45.0
     """
 
-    def __init__(self, alpha: float) -> None:
-        self.alpha = _check_alpha(alpha)
-        self._position = LowPassFilter(self.alpha)  # eq. 2, as the keypoints
-        self._quaternion: np.ndarray | None = None
-
-    @property
-    def value(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The filtered (position (3,) [m], rotation (3, 3)), or None before the first pose."""
-        if self._quaternion is None:
-            return None
-        return self._position.value, _rotation_matrix(self._quaternion)
-
-    def reset(self) -> None:
-        """Forget the state; the next pose initialises the filter again."""
-        self._position.reset()
-        self._quaternion = None
-
-    def update(self, position: ArrayLike, rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Feed one pose reading and return the filtered (position, rotation matrix).
-
-        Raises:
-            NonFiniteInput: The position or rotation holds NaN or infinity.
-            InvalidRotation: ``rotation`` is not a proper rotation matrix.
-        """
-        # Both parts are checked before either state changes (as PoseLowPassFilter does).
-        position_reading = _position_reading(position)
-        reading = _proper_rotation(rotation)
-        filtered_position = self._position.update(position_reading)
-        if self._quaternion is None:
-            self._quaternion = reading
-        else:
-            if float(reading @ self._quaternion) < 0.0:
-                reading = -reading
-            a = self.alpha
-            blended = a * reading + (1.0 - a) * self._quaternion
-            self._quaternion = blended / np.linalg.norm(blended)
-        return filtered_position, _rotation_matrix(self._quaternion)
+    def _blend(self, reading: np.ndarray) -> np.ndarray:
+        """The normalised linear blend, ``reading`` taken in the old quaternion's
+        hemisphere."""
+        assert self._quaternion is not None
+        if float(reading @ self._quaternion) < 0.0:
+            reading = -reading
+        a = self.alpha
+        blended = a * reading + (1.0 - a) * self._quaternion
+        return blended / np.linalg.norm(blended)
 
 
 class OneEuroFilter:
