@@ -173,6 +173,20 @@ def random_q(robot: RobotModel, rng: np.random.Generator, margin: float = 0.05) 
     upper = np.where(np.isfinite(robot.upper), robot.upper, np.pi)
     return lower + (upper - lower) * rng.uniform(margin, 1.0 - margin, robot.nq)
 
+def out_settings(path: str | Path) -> dict:
+    """The ``settings`` of an OUT.npz (the run's full configuration), parsed."""
+    import json
+
+    with np.load(path) as data:
+        return json.loads(str(data["settings"]))
+
+
+def out_q(path: str | Path) -> np.ndarray:
+    """The joint commands ``q`` of an OUT.npz."""
+    with np.load(path) as data:
+        return data["q"]
+
+
 
 # --- controllers ---------------------------------------------------------------------------
 

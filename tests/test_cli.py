@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import out_q, out_settings
 
 from qpretarget.apps.cli import main
 from qpretarget.io import KeypointSequence, write_keypoints
@@ -304,23 +305,13 @@ def _compile_like_a_checker(out, folder):
 # --- configuration as data: --config, and what each option reaches ---------------------------
 
 
-def _settings(path) -> dict:
-    with np.load(path) as data:
-        return json.loads(str(data["settings"]))
-
-
-def _q(path) -> np.ndarray:
-    with np.load(path) as data:
-        return data["q"]
-
-
 def test_a_runs_settings_fed_back_through_config_reproduce_its_q_exactly(tmp_path,
                                                                          keypoint_file):
     first = tmp_path / "first.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(first), "--quiet",
                  "--controller", "qp-hierarchy", "--solver", "quadprog", "--iterations", "2",
                  "--alpha", "0.3", "--coupling", "hard"]) == 0
-    config = _settings(first)["config"]
+    config = out_settings(first)["config"]
     assert config["controller"] == "qp-hierarchy" and config["alpha"] == 0.3
     assert config["controller_config"]["solver"] == "quadprog"
     assert config["controller_config"]["iterations"] == 2
@@ -330,8 +321,8 @@ def test_a_runs_settings_fed_back_through_config_reproduce_its_q_exactly(tmp_pat
     again = tmp_path / "again.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(again), "--quiet",
                  "--config", str(saved)]) == 0
-    assert _settings(again)["config"] == config
-    assert np.array_equal(_q(again), _q(first))
+    assert out_settings(again)["config"] == config
+    assert np.array_equal(out_q(again), out_q(first))
 
 
 def test_a_whole_settings_file_brings_its_hpe_rate_and_one_euro_settings(tmp_path,
@@ -340,16 +331,16 @@ def test_a_whole_settings_file_brings_its_hpe_rate_and_one_euro_settings(tmp_pat
     assert main(["retarget", str(keypoint_file), "-o", str(first), "--quiet",
                  "--hpe-rate", "10", "--filter", "one-euro", "--beta", "7",
                  "--controller", "qp-weighted", "--iterations", "2"]) == 0
-    settings = _settings(first)
+    settings = out_settings(first)
     saved = tmp_path / "settings.json"
     saved.write_text(json.dumps(settings))
     again = tmp_path / "again.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(again), "--quiet",
                  "--config", str(saved)]) == 0
-    repeated = _settings(again)
+    repeated = out_settings(again)
     assert repeated["hpe_rate"] == 10.0 and repeated["config"] == settings["config"]
     assert repeated["config"]["filter_params"]["beta"] == 7.0
-    assert np.array_equal(_q(again), _q(first))
+    assert np.array_equal(out_q(again), out_q(first))
 
 
 def test_flags_given_override_the_config_files_values(tmp_path, keypoint_file):
@@ -362,7 +353,7 @@ def test_flags_given_override_the_config_files_values(tmp_path, keypoint_file):
     assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--config",
                  str(saved), "--alpha", "0.25", "--controller", "qp-weighted",
                  "--solver", "quadprog"]) == 0
-    config = _settings(out)["config"]
+    config = out_settings(out)["config"]
     assert config["model"] == "shadow_hand"                     # from the file
     assert config["alpha"] == 0.25                              # the flag's
     assert config["controller"] == "qp-weighted"                # the flag's
@@ -373,7 +364,7 @@ def test_flags_given_override_the_config_files_values(tmp_path, keypoint_file):
     # The baseline one flag away: its own defaults, not a QP gain.
     assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--config",
                  str(saved), "--controller", "clik-prioritized"]) == 0
-    assert _settings(out)["config"]["controller_config"]["gain"] == 20.0
+    assert out_settings(out)["config"]["controller_config"]["gain"] == 20.0
 
 
 @pytest.mark.parametrize("content, words", [
@@ -399,9 +390,9 @@ def test_demo_retarget_and_retargeter_share_their_defaults(tmp_path, capsys, key
 
     out = tmp_path / "out.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet"]) == 0
-    retarget = _settings(out)["config"]
+    retarget = out_settings(out)["config"]
     assert main(["demo", "--out", str(tmp_path / "demo"), "--duration", "0.5"]) == 0
-    demo = _settings(tmp_path / "demo" / "results.npz")["config"]
+    demo = out_settings(tmp_path / "demo" / "results.npz")["config"]
     library = Retargeter().config.to_dict()
     assert retarget == demo == library
     assert (library["model"], library["controller"]) == ("shadow_ur10", "qp-weighted")
@@ -479,7 +470,7 @@ def qp_option_runs(tmp_path_factory):
         out, summary = folder / f"{name}.npz", folder / f"{name}.json"
         assert main(["retarget", str(source), "-o", str(out), "--model", "shadow_hand",
                      "--quiet", "--json", str(summary), *extra]) == 0
-        runs[name] = (_q(out), _settings(out)["config"]["controller_config"],
+        runs[name] = (out_q(out), out_settings(out)["config"]["controller_config"],
                       json.loads(summary.read_text()))
     return runs
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import out_q, out_settings
 
 from qpretarget import Retargeter
 from qpretarget.apps.bench_stream import bench_stream, format_stream_rows, preset_steps
@@ -35,16 +36,6 @@ def keypoint_file(tmp_path):
     hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0, wrist_motion=True), rate=5.0,
                                noise_std=0.002)
     return write_keypoints(tmp_path / "input.npz", KeypointSequence(hpe_t, frames))
-
-
-def _settings(path) -> dict:
-    with np.load(path) as data:
-        return json.loads(str(data["settings"]))
-
-
-def _q(path) -> np.ndarray:
-    with np.load(path) as data:
-        return data["q"]
 
 
 def test_the_preset_holds_the_authors_settings():
@@ -109,7 +100,7 @@ def test_retarget_preset_and_its_settings_fed_back_reproduce_q(tmp_path, keypoin
     first = tmp_path / "first.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(first), "--quiet",
                  "--preset", "paper"]) == 0
-    settings = _settings(first)
+    settings = out_settings(first)
     assert settings["controller"] == "clik-prioritized" and settings["control_rate"] == 20.0
     assert settings["config"]["controller_config"] == CLIKConfig.paper().to_dict()
     saved = tmp_path / "run.json"
@@ -117,23 +108,23 @@ def test_retarget_preset_and_its_settings_fed_back_reproduce_q(tmp_path, keypoin
     again = tmp_path / "again.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(again), "--quiet",
                  "--config", str(saved)]) == 0
-    assert _settings(again)["config"] == settings["config"]
-    assert np.array_equal(_q(again), _q(first))
+    assert out_settings(again)["config"] == settings["config"]
+    assert np.array_equal(out_q(again), out_q(first))
     # Our default baseline over the same span steps at 100 Hz: five steps to each of 20 Hz.
     plain = tmp_path / "plain.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(plain), "--quiet",
                  "--controller", "clik-prioritized"]) == 0
-    assert len(_q(plain)) - 1 == 5 * (len(_q(first)) - 1)
+    assert len(out_q(plain)) - 1 == 5 * (len(out_q(first)) - 1)
 
 
 def test_retarget_preset_with_other_flags(tmp_path, keypoint_file, capsys):
     out = tmp_path / "single.npz"
     assert main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--preset", "paper",
                  "--controller", "clik-single", "--control-rate", "50"]) == 0
-    config = _settings(out)["config"]
+    config = out_settings(out)["config"]
     assert config["controller"] == "clik-single"
     assert config["controller_config"] == CLIKConfig.paper().replace(control_rate=50.0).to_dict()
-    assert _settings(out)["control_rate"] == 50.0
+    assert out_settings(out)["control_rate"] == 50.0
     capsys.readouterr()
     code = main(["retarget", str(keypoint_file), "-o", str(out), "--quiet", "--preset", "paper",
                  "--controller", "qp-weighted"])
