@@ -257,14 +257,20 @@ def test_a_trial_is_deterministic_per_seed(table_scene):
 # --- the grasp assist --------------------------------------------------------------------------
 
 
-def _near_index_tip(scene: Scene, gap: float):
-    """A trial with the ball ``gap`` from the index fingertip geom at the home pose."""
+def _ball_trial_at_home(scene: Scene):
+    """The robot, its home pose, and the ball trial's model and kinematics at that pose."""
     robot = scene.robot_model()
     q = robot.initial_q()
     trial = scene.trial_model("ball")
     data = mujoco.MjData(trial.model)
     data.qpos[trial.robot_qpos] = q
     mujoco.mj_kinematics(trial.model, data)
+    return robot, q, trial, data
+
+
+def _near_index_tip(scene: Scene, gap: float):
+    """A trial with the ball ``gap`` from the index fingertip geom at the home pose."""
+    robot, q, trial, data = _ball_trial_at_home(scene)
     tip = trial.model.geom("ffdistal_geom")
     # Beside the index tip, on the side away from the middle finger (+y at home).
     beside = data.geom_xpos[tip.id] + np.array([0.0, 0.008 + 0.0335 + gap, 0.0])
@@ -339,12 +345,7 @@ def test_a_finger_without_an_opposing_contact_is_not_pressed(table_scene):
 def test_fingers_across_an_object_from_each_other_are_pressed(table_scene):
     # A small ball between the index and middle fingertips at the home pose: each
     # finger's contact normal points across the ball from the other's.
-    robot = table_scene.robot_model()
-    q = robot.initial_q()
-    trial = table_scene.trial_model("ball")
-    data = mujoco.MjData(trial.model)
-    data.qpos[trial.robot_qpos] = q
-    mujoco.mj_kinematics(trial.model, data)
+    robot, q, trial, data = _ball_trial_at_home(table_scene)
     index = data.geom_xpos[trial.model.geom("ffdistal_geom").id]
     middle = data.geom_xpos[trial.model.geom("mfdistal_geom").id]
     radius = 0.5 * np.linalg.norm(index - middle) - 0.008 - 0.001  # 1 mm from each
