@@ -22,13 +22,11 @@ Exit status: 0 after a run, 2 on bad arguments.
 from __future__ import annotations
 
 import argparse
-import gc
 import importlib
 import subprocess
 import sys
 import tarfile
 import tempfile
-import time
 from io import BytesIO
 from pathlib import Path
 
@@ -69,7 +67,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"git archive {args.base}: {error.stderr.decode().strip()}")
     sys.path.insert(0, str(folder))
     sys.path.insert(0, str(ROOT))
-    from qpretarget.apps.bench import smooth_joint_trajectory, target_stream
+    from qpretarget.apps.bench import (
+        block_schedule,
+        smooth_joint_trajectory,
+        target_stream,
+        timed_step,
+    )
     from qpretarget.models import load_model
 
     sides = {}
@@ -96,20 +99,13 @@ def main(argv: list[str] | None = None) -> int:
                     controller_name, side_robot, solver=args.solver),
                     "q": side_robot.initial_q(), "targets": targets,
                     "times": np.full(total, np.nan)}
-            for start in range(0, total, args.block):
-                for run in runs.values():
-                    controller, targets, times = (run["controller"], run["targets"],
-                                                  run["times"])
-                    q = run["q"]
-                    for k in range(start, min(start + args.block, total)):
-                        gc.disable()
-                        started = time.perf_counter()
-                        q = controller.step(q, targets[k], 0.01)
-                        elapsed = time.perf_counter() - started
-                        gc.enable()
-                        if k >= args.warmup and k - start >= COLD_STEPS:
-                            times[k] = elapsed
-                    run["q"] = q
+            for label, block_steps in block_schedule(list(runs), total, args.block):
+                run = runs[label]
+                for k in block_steps:
+                    run["q"], elapsed = timed_step(run["controller"], run["q"],
+                                                   run["targets"][k], 0.01)
+                    if k >= args.warmup and k - block_steps.start >= COLD_STEPS:
+                        run["times"][k] = elapsed
             percentiles = {}
             for label, run in runs.items():
                 percentiles[label] = np.nanpercentile(run["times"] * 1e6, [50, 90, 99])

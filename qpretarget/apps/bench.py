@@ -231,7 +231,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
             violations = dict.fromkeys(controllers, 0)
             q_log = {name: np.zeros((steps, robot.nq)) for name in controllers}
             worst_difference = 0.0
-            kept = dict.fromkeys(controllers, 0)
+            kept_steps = 0  # qp-weighted's steps answered on the kept active set
             # Blocks of steps per controller, in turn: each controller runs as it would in a
             # loop of its own (warm caches), while slow drifts of the machine's speed still
             # hit every controller alike.
@@ -240,7 +240,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                 for k in block_steps:
                     q[name], elapsed = timed_step(controller, q[name], stream[k], dt)
                     if k >= warmup and name == "qp-weighted":
-                        kept[name] += controller.last_status == SOLVED_ON_KEPT_ACTIVE_SET
+                        kept_steps += controller.last_status == SOLVED_ON_KEPT_ACTIVE_SET
                     if k >= warmup:
                         # The first steps of a block pay for the switch from the other
                         # controllers (cold caches), not for this one.
@@ -283,7 +283,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                 }
                 if name == "qp-weighted":
                     row["same_solution_rel"] = worst_difference
-                    row["kept_active_set"] = kept[name] / steps
+                    row["kept_active_set"] = kept_steps / steps
                 if name == "qp-hierarchy":
                     row["versus_weighted"] = median / weighted_median
                 rows.append(row)
