@@ -330,6 +330,16 @@ def _tally(counts: dict[str, dict[str, Any]], name: str, message: object) -> Non
         entry["count"] += 1
 
 
+def _count_raise(cell: dict[str, Any], kind: dict[str, Any], stage: str,
+                 error: Exception) -> None:
+    """Count an exception out of ``stage`` ("update" or "step"): in the cell, by type with
+    its first message, and in the reading kind's tallies."""
+    _tally(cell[f"{stage}_exceptions"], type(error).__name__, error)
+    kind[f"{stage}_raised"] += 1
+    where = f"{type(error).__name__} ({stage})"
+    kind["raised_by_type"][where] = kind["raised_by_type"].get(where, 0) + 1
+
+
 @contextlib.contextmanager
 def counting_warnings(counts: dict[str, dict[str, Any]]) -> Iterator[None]:
     """Count every warning issued inside, by category name, instead of printing it.
@@ -521,18 +531,12 @@ def fuzz_cell(robot: RobotModel, controller: str, solver: str | None, frames: in
                     cell["skipped"] += 1
                     kind["skipped"] += 1
             except Exception as error:
-                _tally(cell["update_exceptions"], type(error).__name__, error)
-                kind["update_raised"] += 1
-                where = f"{type(error).__name__} (update)"
-                kind["raised_by_type"][where] = kind["raised_by_type"].get(where, 0) + 1
+                _count_raise(cell, kind, "update", error)
             try:
                 q, step_times[stepped], step_cpu_times[stepped] = _timed_step(retargeter)
                 stepped += 1
             except Exception as error:
-                _tally(cell["step_exceptions"], type(error).__name__, error)
-                kind["step_raised"] += 1
-                where = f"{type(error).__name__} (step)"
-                kind["raised_by_type"][where] = kind["raised_by_type"].get(where, 0) + 1
+                _count_raise(cell, kind, "step", error)
                 continue
             non_finite, excursion = check(q)
             if non_finite:
