@@ -9,9 +9,8 @@ Usage (from the repository root, with the project's venv)::
 The revision's package is unpacked (``git archive``) under another name beside a temporary
 folder and imported next to the working tree's; both step the same target stream (the one
 ``qpretarget bench step`` uses) in blocks of ``--block`` steps taken in turn, so that the
-machine's drifts of speed hit both alike. Two runs of the same code in two processes, a
-minute apart, differed here by up to 70 % at the median (69 against 119 us a step); the
-same code on both sides of this tool, by 0-4 % at the median and up to 17 % at the p99.
+machine's drifts of speed hit both alike: the same code on both sides (``--base HEAD`` on
+a clean tree) differed here by 0-4 % at the median and up to 17 % at the p99.
 It prints the median, p90 and p99 of each side and their ratios (working tree over base).
 The working tree's side is the ``qpretarget`` that Python imports: run the tool with this
 checkout's own venv (an editable install of another checkout would stand in for it).
