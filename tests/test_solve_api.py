@@ -575,6 +575,33 @@ def test_lower_levels_never_change_the_level_1_residual(solver: str, setting: st
     assert worst <= known.rtol, f"{worst:.2e} at {worst_case}"
 
 
+@pytest.mark.parametrize("setting", sorted(SWEEP))
+def test_each_level_objective_is_that_of_its_own_tasks(setting: str, load_robot) -> None:
+    """A level's (H, c) is the weighted QP objective of its tasks alone, although the
+    hierarchy writes the keypoint rows of neighbouring levels in one pass and splits that
+    pass's LM term between them: the LM dampings here differ from task to task (and are 0
+    for the PIPs), so a share given to the wrong level shows on a diagonal."""
+    model, frame, _ = SWEEP[setting]
+    robot = load_robot(model)
+    worst = 0.0
+    for q, goal, far, rng in hierarchy_cases(robot, 4, seed=5):
+        configuration = mink.Configuration(robot.model, q)
+        levels = build_levels(robot, frame, goal, far, rng)
+        for index, task in enumerate(levels.tips + levels.dips):
+            task.lm_damping = 0.01 * (index + 1)
+        for variant in hierarchy_variants(robot, frame, levels, goal, rng).values():
+            built = HierarchicalIKSolver(configuration, variant, solver="daqp",
+                                         damping=DAMPING)
+            for level, tasks in enumerate(variant):
+                H, c = built._level_objective(level)
+                alone_H, alone_c = IKSolver(configuration, tasks, limits=[],
+                                            damping=DAMPING).objective()
+                scale = float(np.abs(alone_H).max())
+                worst = max(worst, float(np.abs(H - alone_H).max()) / scale,
+                            float(np.abs(c - alone_c).max()) / scale)
+    assert worst <= 1e-12
+
+
 @pytest.mark.parametrize("solver", INSTALLED)
 def test_the_weighted_qp_has_no_strict_priority(solver: str, load_robot) -> None:
     """The same check fails for one weighted QP of the same tasks (solve_ik): its tip

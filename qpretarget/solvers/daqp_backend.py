@@ -185,27 +185,18 @@ class DaqpBackend(QPBackend):
             total = n + n_in + n_eq
             self._bupper, self._blower = np.empty(total), np.empty(total)
             self._blower[n:n + n_in] = -INFINITE_BOUND
+            # DAQP reads sense and leaves it as it was: the equality rows' flags stay set,
+            # and only the head (bounds and inequality rows) is written at each solve.
             self._sense = np.zeros(total, dtype=np.intc)
-            self._sense_base = self._sense.copy()
-            self._sense_base[n + n_in:] = 5  # equality rows
+            self._sense[n + n_in:] = 5  # equality rows
+            self._active_flags = np.zeros(n + n_in, dtype=np.intc)
             self._general = np.zeros((n_in + n_eq, n))
             self._H, self._c = np.empty((n, n)), np.empty(n)
             self._shape = (n, n_in, n_eq)
             self._active = None
         bupper, blower, general = self._bupper, self._blower, self._general
-        # Infinite bounds become DAQP's large finite "no bound"; a NaN bound survives
-        # the clip and shows in the sums below.
-        np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
-        np.maximum(lower, -INFINITE_BOUND, out=blower[:n])
-        total = float(c.dot(c)) + float(bupper[:n].dot(blower[:n]))
-        if A is not None:
-            total += float(A.sum()) + float(b.dot(b))
-        if G is not None:
-            total += float(G.sum()) + (math.nan if np.isnan(h).any() else 0.0)
-        invalid = not math.isfinite(top) or not math.isfinite(total)
-        if invalid:
-            return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
-        scale = 1.0 / top if top > 0.0 else 1.0
+        bupper[:n] = upper
+        blower[:n] = lower
         if n_in:
             general[:n_in] = G
             bupper[n:n + n_in] = h
@@ -213,29 +204,46 @@ class DaqpBackend(QPBackend):
             general[n_in:] = A
             bupper[n + n_in:] = b
             blower[n + n_in:] = b
+        # One finite test of everything when it is all finite (u . l is finite only when
+        # both are, and the inequality rows' lower bounds are finite); otherwise infinite
+        # bounds become DAQP's large finite "no bound", an infinite h stays as it is, and
+        # anything else that is not finite is refused.
+        check = top + float(c.dot(c)) + float(bupper.dot(blower)) + float(general.sum())
+        if not math.isfinite(check):
+            np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
+            np.maximum(lower, -INFINITE_BOUND, out=blower[:n])
+            total = float(c.dot(c)) + float(bupper[:n].dot(blower[:n]))
+            if A is not None:
+                total += float(A.sum()) + float(b.dot(b))
+            if G is not None:
+                total += float(G.sum()) + (math.nan if np.isnan(h).any() else 0.0)
+            if not math.isfinite(top) or not math.isfinite(total):
+                return QPResult(None, False, 0, 0.0, "problem holds NaN or infinite values")
+        scale = 1.0 / top if top > 0.0 else 1.0
         sense = self._sense
-        sense[:] = self._sense_base
+        head = n + n_in
+        if self.warm_start and self._active is not None:
+            sense[:head] = self._active
+        else:
+            sense[:head] = 0
         H = np.multiply(H, scale, out=self._H)
         c = np.multiply(c, scale, out=self._c)
-        if self.warm_start and self._active is not None:
-            sense[: n + n_in] |= self._active
         started = time.perf_counter()
-        attempts = [self.options] + ([self._fallback] if self._fallback else [])
         try:
             # No kept workspace here: with rows, daqp.Model.update costs more than a solve
             # from scratch (measured 24 against 15 us on a hand's level with 15 rows).
-            for attempt, options in enumerate(attempts):
-                if attempt:
-                    sense[:] = self._sense_base  # the retry starts cold
-                x, _, exitflag, info = self._daqp.solve(H, c, general, bupper, blower, sense,
-                                                        **options)
-                if exitflag > 0:
-                    break
+            x, _, exitflag, info = self._daqp.solve(H, c, general, bupper, blower, sense,
+                                                    **self.options)
+            if exitflag <= 0 and self._fallback is not None:
+                sense[:head] = 0  # the retry starts cold
+                x, _, exitflag, info = self._daqp.solve(H, c, general, bupper, blower,
+                                                        sense, **self._fallback)
         except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
             return self._finish(None, False, 0, started, f"daqp raised {error!r}",
-                            lower, upper, A, b, G, h)
+                                lower, upper, A, b, G, h)
         if exitflag > 0 and self.warm_start:
-            self._active = (info["lam"][: n + n_in] != 0).astype(np.intc)
+            self._active = np.not_equal(info["lam"][:head], 0.0, out=self._active_flags,
+                                        casting="unsafe")
         else:
             self._active = None
         return self._finish(x, exitflag > 0, info.get("iterations", 0), started,

@@ -54,6 +54,7 @@ import mink
 import numpy as np
 
 from ..exceptions import InvalidParameter, NoSolutionFound
+from ..tasks.keypoint_position_task import KeypointPositionTask
 from .backend import MAX_PROJECTION, QPBackend, QPResult, clip, guarded_solve
 from .ik_solver import RebuiltWhenCopied, cached_solver
 from .registry import make_backend
@@ -68,6 +69,32 @@ SOLVERS_TAKING_DEPENDENT_EQUALITIES = frozenset({"daqp"})
 #: violated and dependent, which quadprog reports as infeasible. The result is clipped back
 #: into the true bounds.
 BOUND_SLACK = 1e-10
+
+
+def points_at_level_boundaries(levels: Sequence[Sequence[Any]]) -> list[list[Any]]:
+    """Each level's tasks, keypoint tasks last in the 1st, 3rd, ... level, first in the others.
+
+    A level's last keypoint tasks and the next level's first are then neighbours in the
+    stacked rows, one run for :func:`~qpretarget.solvers.rows.row_writers`. The order
+    within a level changes nothing but rounding (its Gram matrix is a sum over its rows).
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> from qpretarget.tasks import DipTask, FingertipTask, PalmPoseTask
+        >>> robot = load_model("shadow_ur10")
+        >>> levels = [[FingertipTask(robot, "index"), PalmPoseTask(robot)],
+        ...           [DipTask(robot, "index")]]
+        >>> [[type(task).__name__ for task in level]
+        ...  for level in points_at_level_boundaries(levels)]
+        [['PalmPoseTask', 'FingertipTask'], ['DipTask']]
+    """
+    ordered = []
+    for index, level in enumerate(levels):
+        points = [task for task in level if isinstance(task, KeypointPositionTask)]
+        others = [task for task in level if not isinstance(task, KeypointPositionTask)]
+        ordered.append(others + points if index % 2 == 0 else points + others)
+    return ordered
 
 
 def row_basis(rows: np.ndarray, tolerance: float) -> np.ndarray:
@@ -176,26 +203,44 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
         self._box, self._inequalities = split_limits(self.limits, configuration)
         self._equalities = Equalities(self.constraints, configuration)
         nv = configuration.model.nv
-        writers = [row_writers(level, configuration) for level in self.levels]
-        counts = [sum(writer.rows for writer in level) for level in writers]
+        # Keypoint tasks at the end of one level and the start of the next make one run,
+        # written in one pass at the upper level (each Python call counts at 1 kHz). Only
+        # where a level's rows lie in the buffer changes, not what they are.
+        ordered = points_at_level_boundaries(self.levels)
+        writers = row_writers([task for level in ordered for task in level], configuration)
+        level_of_task = [index for index, level in enumerate(ordered) for _ in level]
+        task_rows = [writer.rows // len(writer.tasks) for writer in writers
+                     for _ in writer.tasks]
+        bounds, start, position = [], 0, 0
+        for level in ordered:
+            count = sum(task_rows[position:position + len(level)])
+            bounds.append((start, start + count))
+            start, position = start + count, position + len(level)
         # Every level's rows in one buffer, one level after the other, so that the kept
         # rows of a level are a slice of it, not a new stack.
         # The last column holds the negated errors: one product per level gives H and c.
-        self._stacked = np.zeros((sum(counts), nv + 1))
+        self._stacked = np.zeros((start, nv + 1))
         self._rows, self._errors = self._stacked[:, :nv], self._stacked[:, nv]
-        self._levels = []
-        start = 0
-        for level_writers, count in zip(writers, counts, strict=True):
-            slices, offset = [], start
-            for writer in level_writers:
-                slices.append((writer.write, self._rows[offset:offset + writer.rows],
-                               self._errors[offset:offset + writer.rows]))
-                offset += writer.rows
-            self._levels.append((slices, start, start + count))
-            start += count
+        slices: list[list[tuple]] = [[] for _ in ordered]
+        offset, position = 0, 0
+        for writer in writers:
+            stop = offset + writer.rows
+            levels = sorted(set(level_of_task[position:position + len(writer.tasks)]))
+            # The levels below the first that the writer's rows reach: (level, first row,
+            # last row) within the writer's rows, for their share of its LM term.
+            shares = [(later, bounds[later][0] - offset, min(bounds[later][1], stop) - offset)
+                      for later in levels[1:]]
+            slices[levels[0]].append((writer.write, self._rows[offset:stop],
+                                      self._errors[offset:stop], writer, shares))
+            offset, position = stop, position + len(writer.tasks)
+        self._levels = [(level_slices, first, last)
+                        for level_slices, (first, last) in zip(slices, bounds, strict=True)]
+        # The LM terms that a level's rows got from a writer of a level above (this step).
+        self._carried_lm = [0.0] * len(ordered)
         self._gram = np.zeros((len(self.levels), nv + 1, nv + 1))
         self.lower, self.upper = self._box.lower, self._box.upper
         self._slack_lower, self._slack_upper = np.zeros(nv), np.zeros(nv)
+        self._above, self._below = np.zeros(nv), np.zeros(nv)
         self._reduce = self.solver not in SOLVERS_TAKING_DEPENDENT_EQUALITIES
 
     #: What a copy is made of: the arguments and each level's back-end.
@@ -209,9 +254,14 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
 
     def _level_objective(self, level: int) -> tuple[np.ndarray, np.ndarray]:
         slices, start, stop = self._levels[level]
-        lm_term = 0.0
-        for write, rows, errors in slices:
-            lm_term += write(rows, errors)
+        lm_term = self._carried_lm[level]
+        for write, rows, errors, writer, shares in slices:
+            term = write(rows, errors)
+            for later, first_row, last_row in shares:
+                share = writer.lm_term_of_rows(first_row, last_row)
+                self._carried_lm[later] = share
+                term -= share
+            lm_term += term
         errors = self._errors[start:stop]
         np.negative(errors, out=errors)
         stacked = self._stacked[start:stop]
@@ -242,7 +292,9 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
                 b = A @ solution
             candidate = self._solve_level(level, H, c, lower, upper, A, b, G, h, result)
             if candidate is not None:
-                excess = float(np.maximum(candidate - upper, lower - candidate).max())
+                above = np.subtract(candidate, upper, out=self._above)
+                excess = float(np.maximum(above, np.subtract(lower, candidate,
+                                                             out=self._below), out=above).max())
                 if not excess <= MAX_PROJECTION:
                     # A wrong answer, not an inaccurate one: the level failed.
                     candidate = None
@@ -259,7 +311,9 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
                 if excess > 1e-9:
                     result.projected = True
                     result.box_excess = max(result.box_excess, excess)
-                solution = clip(candidate, lower, upper, out=candidate)
+                # Inside the box (the common case) there is nothing to clip.
+                solution = candidate if excess <= 0.0 else clip(candidate, lower, upper,
+                                                                out=candidate)
             result.level_solutions.append(solution.copy())
             if level == 0:
                 result.found = True

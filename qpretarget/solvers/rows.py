@@ -139,6 +139,7 @@ class KeypointRows(RowWriter):
         self.writer = KeypointRowWriter(self.tasks, configuration)
         self.rows = self.writer.rows
         self.write = self.writer.write  # type: ignore[method-assign]
+        self.lm_term_of_rows = self.writer.lm_term_of_rows
 
 
 class DenseTask:

@@ -634,6 +634,34 @@ class KeypointRowWriter:
         return float(squared.dot(self._lm_rows))
 
 
+    def lm_term_of_rows(self, start: int, stop: int) -> float:
+        """The Levenberg-Marquardt term of rows ``start:stop`` of the last :meth:`write`.
+
+        :meth:`write` returns the term of all its rows; a strict hierarchy whose levels
+        share a writer gives each level its own rows' share.
+
+        Example:
+            >>> import mink
+            >>> from qpretarget.models import load_model
+            >>> robot = load_model("shadow_hand")
+            >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+            >>> tasks = [KeypointPositionTask(robot, k, lm_damping=0.5) for k in (4, 8)]
+            >>> for task in tasks:
+            ...     task.set_target(task.position(configuration) + 0.01)
+            >>> writer = KeypointRowWriter(tasks, configuration)
+            >>> rows, errors = np.zeros((6, robot.model.nv)), np.zeros(6)
+            >>> whole = writer.write(rows, errors)
+            >>> bool(np.isclose(writer.lm_term_of_rows(0, 3) + writer.lm_term_of_rows(3, 6), whole))
+            True
+        """
+        if not self._uses_lm:
+            return 0.0
+        errors = self._errors_seen[start:stop]
+        if self._uniform_lm is not None:
+            return self._uniform_lm * float(errors.dot(errors))
+        return float((errors * errors).dot(self._lm_rows[start:stop]))
+
+
 def _rebuilt_row_writer(tasks: Sequence[KeypointPositionTask], model: mujoco.MjModel,
                         data: mujoco.MjData, bind: bool) -> KeypointRowWriter:
     """A :class:`KeypointRowWriter` of ``tasks`` on ``data`` (how a copy of one is made)."""
