@@ -275,7 +275,8 @@ class QPBackend(abc.ABC):
                 G: np.ndarray | None = None, h: np.ndarray | None = None) -> QPResult:
         """The result of a solve that started at ``started`` (``time.perf_counter``)."""
         elapsed = time.perf_counter() - started
-        ok = bool(found and x is not None and math.isfinite(float(x.sum())))
+        # x . x is finite exactly when x is, barring entries beyond 1e154 (no step is).
+        ok = bool(found and x is not None and math.isfinite(float(x.dot(x))))
         if not ok:
             return QPResult(None, False, int(iterations), elapsed, status)
         self.previous = x

@@ -191,6 +191,7 @@ class DaqpBackend(QPBackend):
             self._sense[n + n_in:] = 5  # equality rows
             self._active_flags = np.zeros(n + n_in, dtype=np.intc)
             self._general = np.zeros((n_in + n_eq, n))
+            self._ones = np.ones((n_in + n_eq) * n)  # a dot with it sums faster than sum()
             self._H, self._c = np.empty((n, n)), np.empty(n)
             self._shape = (n, n_in, n_eq)
             self._active = None
@@ -208,7 +209,8 @@ class DaqpBackend(QPBackend):
         # both are, and the inequality rows' lower bounds are finite); otherwise infinite
         # bounds become DAQP's large finite "no bound", an infinite h stays as it is, and
         # anything else that is not finite is refused.
-        check = top + float(c.dot(c)) + float(bupper.dot(blower)) + float(general.sum())
+        check = (top + float(c.dot(c)) + float(bupper.dot(blower))
+                 + float(general.reshape(-1).dot(self._ones)))
         if not math.isfinite(check):
             np.minimum(upper, INFINITE_BOUND, out=bupper[:n])
             np.maximum(lower, -INFINITE_BOUND, out=blower[:n])

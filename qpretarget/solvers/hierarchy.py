@@ -233,11 +233,19 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
             slices[levels[0]].append((writer.write, self._rows[offset:stop],
                                       self._errors[offset:stop], writer, shares))
             offset, position = stop, position + len(writer.tasks)
-        self._levels = [(level_slices, first, last)
-                        for level_slices, (first, last) in zip(slices, bounds, strict=True)]
+        self._gram = np.zeros((len(self.levels), nv + 1, nv + 1))
+        # Per level, views made once: its writers, rows, negated errors, Gram matrix (the
+        # product's output), H's diagonal in it, and H and c.
+        self._levels = []
+        for level, (level_slices, (first, last)) in enumerate(zip(slices, bounds,
+                                                                  strict=True)):
+            gram = self._gram[level]
+            self._levels.append((level_slices, first, last, self._stacked[first:last].T,
+                                 self._errors[first:last], gram,
+                                 gram.reshape(-1)[: nv * (nv + 2): nv + 2],
+                                 gram[:nv, :nv], gram[:nv, nv]))
         # The LM terms that a level's rows got from a writer of a level above (this step).
         self._carried_lm = [0.0] * len(ordered)
-        self._gram = np.zeros((len(self.levels), nv + 1, nv + 1))
         self.lower, self.upper = self._box.lower, self._box.upper
         self._slack_lower, self._slack_upper = np.zeros(nv), np.zeros(nv)
         self._above, self._below = np.zeros(nv), np.zeros(nv)
@@ -253,22 +261,19 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
             backend.reset()
 
     def _level_objective(self, level: int) -> tuple[np.ndarray, np.ndarray]:
-        slices, start, stop = self._levels[level]
+        slices, _, _, stacked_t, errors, gram, diagonal, H, c = self._levels[level]
         lm_term = self._carried_lm[level]
-        for write, rows, errors, writer, shares in slices:
-            term = write(rows, errors)
+        for write, writer_rows, writer_errors, writer, shares in slices:
+            term = write(writer_rows, writer_errors)
             for later, first_row, last_row in shares:
                 share = writer.lm_term_of_rows(first_row, last_row)
                 self._carried_lm[later] = share
                 term -= share
             lm_term += term
-        errors = self._errors[start:stop]
         np.negative(errors, out=errors)
-        stacked = self._stacked[start:stop]
-        gram = np.matmul(stacked.T, stacked, out=self._gram[level])
-        nv = gram.shape[0] - 1
-        gram.reshape(-1)[: nv * (nv + 2): nv + 2] += self.damping + lm_term
-        return gram[:nv, :nv], gram[:nv, nv]
+        np.matmul(stacked_t, stacked_t.T, out=gram)
+        diagonal += self.damping + lm_term
+        return H, c
 
     def compute_step(self, dt: float, velocity_dt: float | None = None) -> HierarchyResult:
         """Solve the levels in turn at the configuration; never raises on a failed solve."""
@@ -284,7 +289,7 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
         kept = None if A_hard is None else A_hard
         for level in range(len(self.levels)):
             H, c = self._level_objective(level)
-            _, start, stop = self._levels[level]
+            start, stop = self._levels[level][1:3]
             if level == 0:
                 A, b = A_hard, b_hard
             else:
