@@ -61,14 +61,23 @@ _SAFE_GLOBALS = frozenset({
 })
 
 
+#: The package of the running numpy's core modules (numpy 2 renamed ``numpy.core``).
+_NUMPY_CORE = ("numpy._core." if np.lib.NumpyVersion(np.__version__) >= "2.0.0"
+               else "numpy.core.")
+
+
 class _SafeUnpickler(pickle.Unpickler):
     """An unpickler that builds numpy arrays, lists, tuples, dicts and numbers only."""
 
     def find_class(self, module: str, name: str):
         if (module, name) not in _SAFE_GLOBALS:
             raise _NeedsTrust(f"{module}.{name}")
-        if module.startswith("numpy.core."):
-            module = "numpy._core." + module[len("numpy.core."):]  # no deprecation shim
+        # A pickle names the core modules of the numpy that wrote it; take them from the
+        # running numpy's (numpy 2's shim for the old name warns, numpy 1 has no new name).
+        for written in ("numpy.core.", "numpy._core."):
+            if module.startswith(written):
+                module = _NUMPY_CORE + module[len(written):]
+                break
         return super().find_class(module, name)
 
 

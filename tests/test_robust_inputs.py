@@ -3,6 +3,7 @@ stamps and run sizes checked up front, pickles not executed, a left hand told ap
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
@@ -328,6 +329,20 @@ def test_plain_pickles_load_without_trust(tmp_path, protocol):
     np.testing.assert_array_equal(seq.keypoints[2], frames[2])
     path.write_bytes(pickle.dumps(np.stack([frames[0]] * 2), protocol=protocol))
     assert len(read_keypoints(path, fps=np.float64(30.0))) == 2
+
+
+@pytest.mark.parametrize("module", ["numpy.core", "numpy._core"])
+@pytest.mark.parametrize("name", ["multiarray._reconstruct", "multiarray.scalar",
+                                  "numeric._frombuffer"])
+def test_pickles_of_numpy_1_and_2_load_on_either(module, name):
+    """numpy 1 names its core modules numpy.core, numpy 2 numpy._core (numpy 1.26 has only
+    part of it, no numpy._core.numeric): the safe unpickler finds each global a plain
+    pickle of either names in the running numpy (protocol 5 names numeric._frombuffer)."""
+    from qpretarget.io import _SafeUnpickler
+
+    submodule, attribute = name.split(".")
+    found = _SafeUnpickler(io.BytesIO(b"")).find_class(f"{module}.{submodule}", attribute)
+    assert callable(found)
 
 
 def test_a_pickle_that_runs_code_is_refused_unless_trusted(tmp_path):
