@@ -580,7 +580,7 @@ def test_each_level_objective_is_that_of_its_own_tasks(setting: str, load_robot)
     """A level's (H, c) is the weighted QP objective of its tasks alone, although the
     hierarchy writes the keypoint rows of neighbouring levels in one pass and splits that
     pass's LM term between them: the LM dampings here differ from task to task (and are 0
-    for the PIPs), so a share given to the wrong level shows on a diagonal."""
+    for the PIPs of one variant), so a share given to the wrong level shows on a diagonal."""
     model, frame, _ = SWEEP[setting]
     robot = load_robot(model)
     worst = 0.0
@@ -589,7 +589,11 @@ def test_each_level_objective_is_that_of_its_own_tasks(setting: str, load_robot)
         levels = build_levels(robot, frame, goal, far, rng)
         for index, task in enumerate(levels.tips + levels.dips):
             task.lm_damping = 0.01 * (index + 1)
-        for variant in hierarchy_variants(robot, frame, levels, goal, rng).values():
+        variants = hierarchy_variants(robot, frame, levels, goal, rng)
+        # Here a run of keypoint tasks spans three levels, and every task has its own LM.
+        for index, task in enumerate(variants["a fourth level"][2]):
+            task.lm_damping = 0.02 * (index + 1)
+        for variant in variants.values():
             built = HierarchicalIKSolver(configuration, variant, solver="daqp",
                                          damping=DAMPING)
             for level, tasks in enumerate(variant):

@@ -83,11 +83,16 @@ def points_at_level_boundaries(levels: Sequence[Sequence[Any]]) -> list[list[Any
         >>> from qpretarget.models import load_model
         >>> from qpretarget.tasks import DipTask, FingertipTask, PalmPoseTask
         >>> robot = load_model("shadow_ur10")
+        >>> posture = mink.PostureTask(robot.model, cost=1e-3)
         >>> levels = [[FingertipTask(robot, "index"), PalmPoseTask(robot)],
-        ...           [DipTask(robot, "index")]]
-        >>> [[type(task).__name__ for task in level]
-        ...  for level in points_at_level_boundaries(levels)]
-        [['PalmPoseTask', 'FingertipTask'], ['DipTask']]
+        ...           [posture, DipTask(robot, "index")],
+        ...           [DipTask(robot, "ring"), posture], [DipTask(robot, "thumb"), posture]]
+        >>> for level in points_at_level_boundaries(levels):
+        ...     print([type(task).__name__ for task in level])
+        ['PalmPoseTask', 'FingertipTask']
+        ['DipTask', 'PostureTask']
+        ['PostureTask', 'DipTask']
+        ['DipTask', 'PostureTask']
     """
     ordered = []
     for index, level in enumerate(levels):
