@@ -79,6 +79,30 @@ def test_remember_takes_the_side_from_the_solution_with_multipliers() -> None:
     np.testing.assert_array_equal(kept._sign, [-1.0, 1.0, 0.0])
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_daqps_multipliers_give_the_guess_its_solution_gives(seed: int) -> None:
+    """remember_multipliers (DAQP's multipliers: positive at an upper bound, negative at a
+    lower one) sets the same guess, with the same derived state, as remember (the
+    solution, its bounds and which are active), and the guess answers the same QP."""
+    import daqp
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 12))
+    H, c, lower, upper = random_box_qp(rng, n)
+    x, _, exitflag, info = daqp.solve(H, c, np.zeros((0, n)), upper, lower,
+                                      np.zeros(n, dtype=np.intc))
+    assert exitflag > 0
+    by_solution, by_multipliers = BoxActiveSet(n), BoxActiveSet(n)
+    by_multipliers.remember(rng.uniform(lower, upper), lower, upper)  # some other guess first
+    by_solution.remember(x, lower, upper, info["lam"] != 0)
+    by_multipliers.remember_multipliers(info["lam"])
+    for name in ("_sign", "_negative_sign", "_lower_side", "_upper_side", "_fixed", "_free",
+                 "_keep", "fixed_count"):
+        np.testing.assert_array_equal(getattr(by_multipliers, name),
+                                      getattr(by_solution, name), err_msg=name)
+    np.testing.assert_allclose(by_multipliers.solve(H, c, lower, upper), x, atol=1e-9)
+
+
 @pytest.mark.parametrize("case", ["singular", "nearly singular", "nan", "zero"])
 def test_singular_or_non_finite_problems_are_left_to_the_solver(case: str) -> None:
     lower, upper = np.full(2, -1.0), np.full(2, 1.0)

@@ -68,7 +68,6 @@ class BoxActiveSet:
         self.fixed_count = 0
         self._free = np.ones(n)  # D's diagonal
         self._fixed = np.zeros(n)  # I - D's diagonal
-        self._is_fixed = np.zeros(n, dtype=bool)
         self._fixed_values = np.zeros(n)  # x_B, zero on F
         self._sign = np.zeros(n)  # +1 at a lower bound, -1 at an upper bound, 0 free
         self._lower_side = np.zeros(n, dtype=bool)
@@ -80,6 +79,8 @@ class BoxActiveSet:
         self._checks = np.zeros(2 * n)  # the primal half, then the dual half
         self._below = np.empty(n)
         self._negative_sign = np.zeros(n)
+        self._new_sign = np.zeros(n)
+        self._side = np.zeros(n)
 
     def __getstate__(self) -> dict:
         # The diagonal is a view of the system buffer; a copy makes its own view of its own
@@ -98,15 +99,19 @@ class BoxActiveSet:
 
     def _set(self, sign: np.ndarray) -> None:
         """Take ``sign`` (+1 at a lower bound, -1 at an upper bound, 0 free) as the guess."""
+        # Only ufuncs that every solve calls too: this runs at the few steps whose active
+        # set changed, where a ufunc that nothing else calls runs with cold caches at many
+        # times its warm cost (measured in a control loop on shadow_ur10: 45 us for this
+        # method with greater, less, count_nonzero and multiply.outer; 12 us so).
         self._sign[:] = sign
-        np.negative(sign, out=self._negative_sign)
-        np.greater(sign, 0.0, out=self._lower_side)
-        np.less(sign, 0.0, out=self._upper_side)
-        np.not_equal(sign, 0.0, out=self._is_fixed)
-        self.fixed_count = int(np.count_nonzero(self._is_fixed))
-        np.abs(sign, out=self._fixed)
-        np.subtract(1.0, self._fixed, out=self._free)
-        np.multiply.outer(self._free, self._free, out=self._keep)
+        negative = np.negative(sign, out=self._negative_sign)
+        side = self._side
+        self._lower_side[:] = np.maximum(sign, 0.0, out=side)
+        self._upper_side[:] = np.maximum(negative, 0.0, out=side)
+        fixed = np.multiply(sign, sign, out=self._fixed)
+        self.fixed_count = int(fixed.dot(fixed))
+        np.subtract(1.0, fixed, out=self._free)
+        np.multiply(self._free[:, None], self._free, out=self._keep)
         self._fixed_values[:] = 0.0
         self._checks[self.n:] = 0.0
 
@@ -124,6 +129,27 @@ class BoxActiveSet:
         sign = np.where(x - lower <= upper - x, 1.0, -1.0)
         sign *= active
         if not (sign == self._sign).all():
+            self._set(sign)
+
+    def remember_multipliers(self, multipliers: np.ndarray) -> None:
+        """Take the active set that a solution's bound multipliers (n,) mark as the guess.
+
+        DAQP's convention: positive at an upper bound, negative at a lower one, zero where
+        the bound is inactive. It gives the guess in two numpy calls, where
+        :meth:`remember` needs the solution and bounds; this runs only at the steps whose
+        active set changed, with the caches cold (measured 75 us there, on a solve of 20).
+
+        Example:
+            >>> kept = BoxActiveSet(3)
+            >>> kept.remember_multipliers(np.array([2.5, 0.0, -1.0]))
+            >>> kept._sign.tolist(), kept.fixed_count
+            ([-1.0, 0.0, 1.0], 2)
+        """
+        sign = np.negative(multipliers, out=self._new_sign)
+        np.sign(sign, out=sign)
+        # A change as a dot product, not an all(): the ufuncs of every solve (see _set).
+        change = np.subtract(sign, self._sign, out=self._side)
+        if change.dot(change):
             self._set(sign)
 
     def solve(self, H: np.ndarray, c: np.ndarray, lower: np.ndarray,

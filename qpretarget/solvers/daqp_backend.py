@@ -160,11 +160,11 @@ class DaqpBackend(QPBackend):
             self._box_active = None
             return QPResult(None, False, int(info.get("iterations", 0)), elapsed,
                             f"exitflag {exitflag}")
-        active = info["lam"] != 0
+        multipliers = info["lam"]
         if self.warm_start:
-            self._box_active = active.astype(np.intc)
+            self._box_active = (multipliers != 0).astype(np.intc)
         if self._kept is not None:
-            self._kept.remember(x, lower, upper, active)
+            self._kept.remember_multipliers(multipliers)
         self.previous = x
         np.subtract(x, upper, out=excess)
         np.maximum(excess, np.subtract(lower, x, out=below), out=excess)
