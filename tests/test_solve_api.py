@@ -125,6 +125,20 @@ def _frame_task(robot, goal, rng, q) -> Problem:
     return point_tasks(robot, "hand", goal, rng)[:5] + [palm], None, None
 
 
+def _frame_task_on(frame_type: str) -> Callable:
+    def build(robot, goal, rng, q) -> Problem:
+        model = robot.model
+        # A site or geom of a finger, by name and by id: any frame mink takes.
+        frame = (model.site(int(rng.integers(model.nsite))).name if frame_type == "site"
+                 else int(rng.integers(1, model.ngeom)))
+        task = mink.FrameTask(frame, frame_type, position_cost=[1.0, 0.5, 2.0],
+                              orientation_cost=0.3, gain=0.6, lm_damping=0.5)
+        task.set_target_from_configuration(goal)
+        return [task, posture_task(robot, rng)], None, None
+
+    return build
+
+
 def _palm_pose(robot, goal, rng, q) -> Problem:
     palm = PalmPoseTask(robot, position_cost=1.0, orientation_cost=0.5, gain=0.8,
                         lm_damping=1e-2)
@@ -161,6 +175,8 @@ TASK_PROBLEMS: dict[str, Callable] = {
     "points, world frame": _points("world"),
     "points, mixed frames": _mixed,
     "mink.FrameTask on the palm": _frame_task,
+    "mink.FrameTask on a site (name)": _frame_task_on("site"),
+    "mink.FrameTask on a geom (id)": _frame_task_on("geom"),
     "PalmPoseTask (own rows)": _palm_pose,
     "mink.PostureTask": _posture,
     "mink.ComTask (residual)": _com,

@@ -11,7 +11,9 @@ buffer at every solve, reading the task's parameters then (so edits between solv
   rows in one pass (:class:`~qpretarget.tasks.keypoint_position_task.KeypointRowWriter`);
 * tasks with a ``qp_rows_into(configuration, rows, errors)`` method and a fixed ``k``
   (:class:`~qpretarget.tasks.PalmPoseTask`);
-* ``mink.PostureTask`` on a model of hinge and slide joints: :math:`W = \mathrm{diag}(w)`.
+* ``mink.PostureTask`` on a model of hinge and slide joints: :math:`W = \mathrm{diag}(w)`;
+* ``mink.FrameTask`` (a body, site or geom): mink's own compiled SE(3) operations, with the
+  rows formed in one product (:class:`FrameRowWriter`).
 
 Any other mink task falls back to its own ``compute_qp_residual`` (rows copied into the
 buffer) or, where it has none, ``compute_qp_objective`` (added to :math:`H` and :math:`c`).
@@ -34,12 +36,14 @@ Example:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import Any
 
 import mink
 import mujoco
 import numpy as np
+from mink.constants import FRAME_TO_JAC_FUNC, FRAME_TO_POS_ATTR, FRAME_TO_XMAT_ATTR
 from mink.tasks import BaseTask
 
 from ..exceptions import InvalidTaskDefinition
@@ -115,6 +119,88 @@ class PostureRowWriter(RowWriter):
         return lm_damping * float(weighted.dot(weighted)) if lm_damping else 0.0
 
 
+def _mink_lie_operations() -> Any:
+    """mink's compiled SE(3) operations (``mink.lie._lie_ops_c``), or None without them."""
+    if os.environ.get("MINK_DISABLE_NATIVE", ""):
+        return None  # mink then computes with its Python SE3, and so must we
+    try:
+        from mink.lie import _lie_ops_c
+    except ImportError:
+        return None
+    return _lie_ops_c
+
+
+class FrameRowWriter(RowWriter):
+    r"""``mink.FrameTask``: mink's own error and Jacobian, computed into the buffers.
+
+    mink's task error is the body twist :math:`e = -\log(T_{tb})` and its Jacobian
+    :math:`J = -J_{\log}(T_{tb})\, A_{fw} J_w` (:math:`J_w`: MuJoCo's Jacobian of the frame,
+    aligned with the world; :math:`A_{fw} = \mathrm{diag}(R^T, R^T)`). The rows are
+    :math:`W J`, formed as :math:`(-W J_{\log} A_{fw}) J_w`: one 6x6 by 6 x nv product,
+    with :math:`J_{\log} A_{fw}` as :math:`J_{\log}`'s two column blocks times
+    :math:`R^T`. The SE(3) logarithm, composition and :math:`J_{\log}` are mink's own
+    compiled functions, so the numbers are ``FrameTask.compute_qp_residual``'s to rounding;
+    without them (``MINK_DISABLE_NATIVE``, a mink without them) the task takes
+    :class:`ResidualRowWriter` instead. The target, costs, gain, damping and frame are read
+    from the task at every write.
+    """
+
+    def __init__(self, task: mink.FrameTask, configuration: mink.Configuration,
+                 operations: Any):
+        self.tasks, self.task, self.configuration = [task], task, configuration
+        self.rows = 6
+        self._operations = operations
+        self._jacobian = np.zeros((6, configuration.model.nv))
+        self._left = np.zeros((6, 6))
+        self._left_blocks = self._left.reshape(6, 2, 3)  # a view: its two column blocks
+        self._frame_ids: dict[tuple[Any, str], int] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A module cannot be pickled: a copy looks mink's operations up again, and makes
+        # its own view of its own buffer (a pickled view would be a separate array).
+        return dict(self.__dict__, _operations=None, _left_blocks=None)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._operations = _mink_lie_operations()
+        self._left_blocks = self._left.reshape(6, 2, 3)
+
+    def _frame_id(self, name: Any, frame_type: str) -> int:
+        key = (name, frame_type)
+        frame_id = self._frame_ids.get(key)
+        if frame_id is None:
+            frame_id = self._frame_ids[key] = self.configuration._resolve_frame_id(
+                name, frame_type)
+        return frame_id
+
+    def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
+        task = self.task
+        target = task.transform_target_to_world
+        if target is None:
+            task.compute_error(self.configuration)  # raises mink's TargetNotSet
+        operations, configuration = self._operations, self.configuration
+        model, data = configuration.model, configuration.data
+        frame_type = task.frame_type
+        frame_id = self._frame_id(task.frame_name, frame_type)
+        xmat = getattr(data, FRAME_TO_XMAT_ATTR[frame_type])[frame_id]
+        frame = operations.xmat_xpos_to_wxyz_xyz(
+            xmat, getattr(data, FRAME_TO_POS_ATTR[frame_type])[frame_id])
+        target = target.wxyz_xyz
+        error = operations.se3_rminus(target, frame)
+        jlog = operations.se3_jlog(operations.se3_inverse_multiply(target, frame))
+        jacobian = self._jacobian
+        FRAME_TO_JAC_FUNC[frame_type](model, data, jacobian[:3], jacobian[3:], frame_id)
+        cost = task.cost
+        left = self._left
+        np.matmul(jlog.reshape(6, 2, 3), xmat.reshape(3, 3).T, out=self._left_blocks)
+        left *= -cost[:, None]
+        np.matmul(left, jacobian, out=rows)
+        weighted = np.multiply(error, cost, out=errors)
+        weighted *= -task.gain
+        lm_damping = task.lm_damping
+        return lm_damping * float(weighted.dot(weighted)) if lm_damping else 0.0
+
+
 class ResidualRowWriter(RowWriter):
     """Any mink task with a fixed ``k``: its own ``compute_qp_residual`` copied in."""
 
@@ -181,6 +267,7 @@ def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
     model = configuration.model
     writers: list[RowWriter] = []
     run: list[KeypointPositionTask] = []
+    operations = _mink_lie_operations()
 
     def close_run() -> None:
         if run:
@@ -200,6 +287,8 @@ def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
         elif (type(task) is mink.PostureTask and task._v_ids is None
               and _hinges_and_slides_only(model)):
             writers.append(PostureRowWriter(task, configuration))
+        elif type(task) is mink.FrameTask and operations is not None:
+            writers.append(FrameRowWriter(task, configuration, operations))
         elif hasattr(task, "qp_rows_into") and isinstance(getattr(task, "k", None), int):
             writers.append(OwnRowsWriter(task, configuration))
         elif isinstance(task, mink.Task) and isinstance(getattr(task, "k", None), int):
