@@ -312,6 +312,10 @@ def test_mink_problem_lists_the_tasks_of_the_qp(load_robot) -> None:
     soft = WeightedQP(robot, coupling="soft", dip_cost=0.0, posture_cost=0.0)
     tasks, _, constraints = soft.mink_problem(Targets(targets.hand_points))
     assert len(tasks) == 5 + 1 and soft.coupling_task in tasks and constraints == []
+    # The tasks hold the targets it was given (what mink.solve_ik then reads).
+    np.testing.assert_array_equal(hard.tip_tasks[1].target,
+                                  targets.hand_points[TIP_INDICES["index"]])
+    np.testing.assert_array_equal(hard.palm_task.target[0], targets.palm_position)
     speed = WeightedQP(robot, max_velocity=2.0, collision=True)
     _, limits, _ = speed.mink_problem(targets)
     assert [type(limit) for limit in limits] == [mink.ConfigurationLimit, mink.VelocityLimit,
@@ -924,10 +928,108 @@ def test_non_finite_targets_skip_the_step(load_robot) -> None:
         controller.step(np.full(robot.nq, np.nan), Targets(robot.hand_frame_keypoints()), DT)
 
 
+def _step_targets(robot: RobotModel) -> Targets:
+    points = robot.hand_frame_keypoints()
+    if not robot.has_arm:
+        return Targets(points)
+    data = mujoco.MjData(robot.model)
+    robot.forward(data, robot.initial_q())
+    position, rotation = robot.hand_pose(data)
+    return Targets(points, position, rotation)
+
+
+def _spoiled(targets: Targets, where: str, value: float) -> Targets:
+    points = targets.hand_points.copy()
+    position = None if targets.palm_position is None else targets.palm_position.copy()
+    rotation = None if targets.palm_rotation is None else targets.palm_rotation.copy()
+    if where == "tip":
+        points[TIP_INDICES["ring"], 2] = value
+    elif where == "dip":
+        points[DIP_INDICES["thumb"], 0] = value
+    elif where == "palm position":
+        position[1] = value
+    else:
+        rotation[2, 0] = value
+    return Targets(points, position, rotation)
+
+
+@pytest.mark.parametrize("model", ["shadow_hand", "shadow_ur10"])
+@pytest.mark.parametrize("name", ["qp-weighted", "qp-hierarchy"])
+def test_every_bad_input_is_caught_and_every_step_counted(name: str, model: str,
+                                                          load_robot) -> None:
+    """The step's one-test fast path hands every input it cannot take to the checks: a q
+    or dt that is not right raises, a non-finite tracked target skips the step (q comes
+    back as it was, no solve fails), on the fast path and the checked one alike (a list q
+    takes the checked one). A good q in any form gives the same step, and each step
+    that does not raise is counted once."""
+    robot = load_robot(model)
+    controller = make_controller(name, robot)
+    q, good = robot.initial_q(), _step_targets(robot)
+    single = q.astype(np.float32)
+    counted = 0
+    for forms in ((q, q.copy(), q.tolist()), (single.astype(np.float64), single)):
+        reference = controller.step(forms[0], good, DT)
+        for same in forms[1:]:
+            controller.reset(q)
+            np.testing.assert_array_equal(controller.step(same, good, DT), reference)
+        controller.reset(q)
+        counted += len(forms)
+    bad_q = [np.append(q, 0.0), q[:, None], q[:-1]]
+    for value in (np.nan, np.inf, -np.inf):
+        spoiled = q.copy()
+        spoiled[3] = value
+        bad_q.append(spoiled)
+    for bad in bad_q:
+        with pytest.raises(InvalidParameter):
+            controller.step(bad, good, DT)
+    for dt in (0.0, -DT, np.inf, np.nan):
+        with pytest.raises(InvalidParameter, match="dt"):
+            controller.step(q, good, dt)
+    places = ["tip", "dip"] + (["palm position", "palm rotation"] if robot.has_arm else [])
+    for where in places:
+        for value in (np.nan, np.inf, -np.inf):
+            for form in (q, q.tolist()):
+                skipped = controller.stats.skipped_steps
+                out = controller.step(form, _spoiled(good, where, value), DT)
+                np.testing.assert_array_equal(out, q)
+                assert controller.stats.skipped_steps == skipped + 1, (where, value)
+                counted += 1
+    assert controller.stats.failed_solves == 0
+    assert controller.stats.steps == counted
+
+
+@pytest.mark.parametrize("point_frame", ["hand", "world"])
+def test_the_target_frame_is_the_palm_or_its_home_pose(point_frame: str, load_robot) -> None:
+    robot = load_robot("shadow_hand")
+    controller = WeightedQP(robot, point_frame=point_frame)
+    data = mujoco.MjData(robot.model)
+    robot.forward(data, np.clip(robot.initial_q() + 0.3, robot.lower, robot.upper))
+    expected = robot.hand_pose(data) if point_frame == "hand" else robot.home_hand_pose()
+    for got, want in zip(controller.target_frame(data), expected, strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-15)
+
+
+def test_hard_coupling_meets_its_law_in_one_step_whatever_the_task_gain(load_robot) -> None:
+    """The hard coupling is imposed dead-beat (its own gain 1, not the tasks' gain): the
+    law is linear in q, so one step from a configuration off it lands on it."""
+    robot = load_robot("shadow_hand")
+    controller = WeightedQP(robot, coupling="hard", gain=0.5)
+    task = controller.coupling_task
+    q = robot.initial_q()
+    q[task.j2_qpos] = 0.6
+    q[task.j1_qpos] = 0.5  # 0.1 rad off J1 = J2, within the limits either way
+    configuration = mink.Configuration(robot.model, q)
+    assert np.abs(task.compute_error(configuration)).max() > 0.05
+    q_next = controller.step(q, Targets(robot.hand_frame_keypoints(q)), DT)
+    configuration.update(q_next)
+    assert np.abs(task.compute_error(configuration)).max() < 1e-9
+
+
 def test_status_reports_each_point_task(load_robot) -> None:
     robot = load_robot("shadow_hand")
     controller = make_controller("qp-hierarchy", robot)
-    assert "last solve" in controller.status()  # before any target: no task line
+    # Before any step: no solve yet, and no target, so no task line.
+    assert controller.status() == "qp-hierarchy with daqp: last solve 0 us ()"
     goal = robot.hand_frame_keypoints(np.clip(robot.initial_q() + 0.2, robot.lower,
                                               robot.upper))
     controller.step(robot.initial_q(), Targets(goal), DT)
@@ -937,6 +1039,10 @@ def test_status_reports_each_point_task(load_robot) -> None:
     assert lines[6].split()[:3] == ["level", "2", "thumb_ip"]
     controller.tip_tasks[0].set_cost(4.0)
     assert "cost 4" in controller.status().splitlines()[1]
+    # The error in mm, of the configuration the last solve saw (the step's q: 1 iteration).
+    tip = controller.tip_tasks[0]
+    tip.set_target(tip.position(controller.configuration) + [0.002, 0.0, 0.0])
+    assert controller.status().splitlines()[1].split()[3:5] == ["2.000", "mm"]
 
 
 # --- workspaces are kept between control steps ------------------------------------------
