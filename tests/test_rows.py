@@ -199,7 +199,7 @@ def test_a_limit_without_rows_leaves_the_problem_as_it_is() -> None:
 @pytest.mark.parametrize("frame_type", ["body", "site", "geom"])
 def test_a_frame_task_writes_minks_own_residual(frame_type: str, load_robot) -> None:
     """FrameRowWriter gives FrameTask.compute_qp_residual's rows, error and LM term (to
-    rounding: measured 4.6e-16) for every frame type, by name or id, also in a copy."""
+    rounding) for every frame type, by name or id, also in a copy."""
     import pickle
 
     robot = load_robot("shadow_ur10")

@@ -596,15 +596,16 @@ def test_each_level_objective_is_that_of_its_own_tasks(setting: str, load_robot)
     """A level's (H, c) is the weighted QP objective of its tasks alone, although the
     hierarchy writes the keypoint rows of neighbouring levels in one pass and splits that
     pass's LM term between them: the LM dampings here differ from task to task (and are 0
-    for the PIPs of one variant), so a share given to the wrong level shows on a diagonal."""
+    for the PIPs of one variant, and for every point task in the first case), so a share
+    given to the wrong level shows on a diagonal."""
     model, frame, _ = SWEEP[setting]
     robot = load_robot(model)
     worst = 0.0
-    for q, goal, far, rng in hierarchy_cases(robot, 4, seed=5):
+    for case, (q, goal, far, rng) in enumerate(hierarchy_cases(robot, 4, seed=5)):
         configuration = mink.Configuration(robot.model, q)
         levels = build_levels(robot, frame, goal, far, rng)
         for index, task in enumerate(levels.tips + levels.dips):
-            task.lm_damping = 0.01 * (index + 1)
+            task.lm_damping = 0.01 * (index + 1) if case else 0.0
         variants = hierarchy_variants(robot, frame, levels, goal, rng)
         # Here a run of keypoint tasks spans three levels, and every task has its own LM.
         for index, task in enumerate(variants["a fourth level"][2]):

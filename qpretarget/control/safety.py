@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import InaccurateSolutionWarning, SolverFailureWarning
-from ..solvers.backend import MAX_PROJECTION, clip
+from ..solvers.backend import MAX_PROJECTION, box_excess, clip
 from .base import CLAMP_COUNT_TOLERANCE, ControllerStats
 
 #: Projections up to this excess [rad or m] are counted but not warned: DAQP's own primal
@@ -109,7 +109,7 @@ def step_from(result: Any, lower: np.ndarray, upper: np.ndarray, stats: Controll
         if residual <= CLAMP_COUNT_TOLERANCE:
             return clip(x, lower, upper, out=x)  # rounding
     # Beyond rounding, or a back-end that did not say (NaN): how far outside the box?
-    excess = float(np.maximum(x - upper, lower - x).max()) if x.size else 0.0
+    excess = box_excess(x, lower, upper) if x.size else 0.0
     if not excess <= MAX_PROJECTION:
         stats.failed_solves += 1
         _warn(solver, "its solution leaves the joint-limit bounds by more than "

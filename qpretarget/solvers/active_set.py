@@ -100,9 +100,8 @@ class BoxActiveSet:
     def _set(self, sign: np.ndarray) -> None:
         """Take ``sign`` (+1 at a lower bound, -1 at an upper bound, 0 free) as the guess."""
         # Only ufuncs that every solve calls too: this runs at the few steps whose active
-        # set changed, where a ufunc that nothing else calls runs with cold caches at many
-        # times its warm cost (measured in a control loop on shadow_ur10: 45 us for this
-        # method with greater, less, count_nonzero and multiply.outer; 12 us so).
+        # set changed, where a ufunc that nothing else calls (greater, less,
+        # count_nonzero, multiply.outer) runs with cold caches, at many times its warm cost.
         self._sign[:] = sign
         negative = np.negative(sign, out=self._negative_sign)
         side = self._side
@@ -135,9 +134,9 @@ class BoxActiveSet:
         """Take the active set that a solution's bound multipliers (n,) mark as the guess.
 
         DAQP's convention: positive at an upper bound, negative at a lower one, zero where
-        the bound is inactive. It gives the guess in two numpy calls, where
-        :meth:`remember` needs the solution and bounds; this runs only at the steps whose
-        active set changed, with the caches cold (measured 75 us there, on a solve of 20).
+        the bound is inactive. Unlike :meth:`remember` it needs neither the solution nor
+        the bounds, and it calls only ufuncs that every solve calls too: it runs at the few
+        steps whose active set changed, with the caches cold (see :meth:`_set`).
 
         Example:
             >>> kept = BoxActiveSet(3)

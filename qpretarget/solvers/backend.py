@@ -97,6 +97,20 @@ def clip(values: np.ndarray, lower: Any, upper: Any, out: np.ndarray | None = No
     return np.minimum(out, upper, out=out)
 
 
+def box_excess(x: np.ndarray, lower: Any, upper: Any, above: np.ndarray | None = None,
+               below: np.ndarray | None = None) -> float:
+    r"""The most ``x`` leaves ``[lower, upper]`` by: :math:`\max_i \max(x_i - u_i, l_i - x_i)`,
+    negative when ``x`` stays inside (by that much). ``above`` and ``below``, buffers of
+    ``x``'s shape, take the two differences instead of new arrays; ``x`` must not be empty.
+
+    Example:
+        >>> box_excess(np.array([1.5, 0.2]), np.zeros(2), np.ones(2))
+        0.5
+    """
+    above = np.subtract(x, upper, out=above)
+    return float(np.maximum(above, np.subtract(lower, x, out=below), out=above).max())
+
+
 def finite_bounds(values: np.ndarray) -> np.ndarray:
     """Bounds with infinities replaced by :data:`INFINITE_BOUND`, for solvers that need it."""
     return clip(values, -INFINITE_BOUND, INFINITE_BOUND)
@@ -130,7 +144,7 @@ def primal_residual(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         >>> primal_residual(np.array([1.5]), np.array([0.0]), np.array([1.0]))
         0.5
     """
-    residual = float(np.maximum(x - upper, lower - x).max()) if x.size else 0.0
+    residual = box_excess(x, lower, upper) if x.size else 0.0
     if A is not None and A.shape[0]:
         residual = max(residual, float(np.abs(A @ x - b).max()))
     if G is not None and G.shape[0]:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .active_set import SOLVED_ON_KEPT_ACTIVE_SET, BoxActiveSet
-from .backend import INFINITE_BOUND, QPBackend, QPResult
+from .backend import INFINITE_BOUND, QPBackend, QPResult, box_excess
 from .registry import register_backend
 
 
@@ -166,10 +166,8 @@ class DaqpBackend(QPBackend):
         if self._kept is not None:
             self._kept.remember_multipliers(multipliers)
         self.previous = x
-        np.subtract(x, upper, out=excess)
-        np.maximum(excess, np.subtract(lower, x, out=below), out=excess)
         return QPResult(x, True, int(info["iterations"]), elapsed, "solved",
-                        max(float(excess.max()), 0.0))
+                        max(box_excess(x, lower, upper, excess, below), 0.0))
 
     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult:
         if A is None and G is None:

@@ -55,7 +55,7 @@ import numpy as np
 
 from ..exceptions import InvalidParameter, NoSolutionFound
 from ..tasks.keypoint_position_task import KeypointPositionTask
-from .backend import MAX_PROJECTION, QPBackend, QPResult, clip, guarded_solve
+from .backend import MAX_PROJECTION, QPBackend, QPResult, box_excess, clip, guarded_solve
 from .ik_solver import RebuiltWhenCopied, cached_solver
 from .registry import make_backend
 from .rows import Equalities, row_writers, split_limits
@@ -302,9 +302,7 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
                 b = A @ solution
             candidate = self._solve_level(level, H, c, lower, upper, A, b, G, h, result)
             if candidate is not None:
-                above = np.subtract(candidate, upper, out=self._above)
-                excess = float(np.maximum(above, np.subtract(lower, candidate,
-                                                             out=self._below), out=above).max())
+                excess = box_excess(candidate, lower, upper, self._above, self._below)
                 if not excess <= MAX_PROJECTION:
                     # A wrong answer, not an inaccurate one: the level failed.
                     candidate = None

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .backend import QPBackend, QPResult, objective_scale
+from .backend import QPBackend, QPResult, box_excess, objective_scale
 from .registry import register_backend
 
 #: Status of a problem solved without OSQP: no inequality is active at its solution.
@@ -135,7 +135,7 @@ class OsqpBackend(QPBackend):
                     return failed  # dependent rows, or too ill-conditioned to trust
         except np.linalg.LinAlgError:
             return failed
-        excess = float(np.maximum(x - upper, lower - x).max()) if x.size else -math.inf
+        excess = box_excess(x, lower, upper) if x.size else -math.inf
         if G is not None and G.shape[0]:
             excess = max(excess, float((G @ x - h).max()))
         return (x, excess, multipliers) if math.isfinite(float(x.sum())) else failed

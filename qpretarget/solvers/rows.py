@@ -153,7 +153,6 @@ class FrameRowWriter(RowWriter):
         self._jacobian = np.zeros((6, configuration.model.nv))
         self._left = np.zeros((6, 6))
         self._left_blocks = self._left.reshape(6, 2, 3)  # a view: its two column blocks
-        self._frame_ids: dict[tuple[Any, str], int] = {}
 
     def __getstate__(self) -> dict[str, Any]:
         # A module cannot be pickled: a copy looks mink's operations up again, and makes
@@ -165,14 +164,6 @@ class FrameRowWriter(RowWriter):
         self._operations = _mink_lie_operations()
         self._left_blocks = self._left.reshape(6, 2, 3)
 
-    def _frame_id(self, name: Any, frame_type: str) -> int:
-        key = (name, frame_type)
-        frame_id = self._frame_ids.get(key)
-        if frame_id is None:
-            frame_id = self._frame_ids[key] = self.configuration._resolve_frame_id(
-                name, frame_type)
-        return frame_id
-
     def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
         task = self.task
         target = task.transform_target_to_world
@@ -181,7 +172,8 @@ class FrameRowWriter(RowWriter):
         operations, configuration = self._operations, self.configuration
         model, data = configuration.model, configuration.data
         frame_type = task.frame_type
-        frame_id = self._frame_id(task.frame_name, frame_type)
+        # mink's own lookup, which keeps the ids it resolved.
+        frame_id = configuration._resolve_frame_id(task.frame_name, frame_type)
         xmat = getattr(data, FRAME_TO_XMAT_ATTR[frame_type])[frame_id]
         frame = operations.xmat_xpos_to_wxyz_xyz(
             xmat, getattr(data, FRAME_TO_POS_ATTR[frame_type])[frame_id])

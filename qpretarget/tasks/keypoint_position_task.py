@@ -628,11 +628,7 @@ class KeypointRowWriter:
             weighted *= self._error_scale
         if not self._uses_lm:
             return 0.0
-        if self._uniform_lm is not None:
-            return self._uniform_lm * float(errors.dot(errors))
-        squared = np.multiply(errors, errors, out=self._squared)
-        return float(squared.dot(self._lm_rows))
-
+        return self.lm_term_of_rows(0, self.rows)
 
     def lm_term_of_rows(self, start: int, stop: int) -> float:
         """The Levenberg-Marquardt term of rows ``start:stop`` of the last :meth:`write`.
@@ -659,7 +655,8 @@ class KeypointRowWriter:
         errors = self._errors_seen[start:stop]
         if self._uniform_lm is not None:
             return self._uniform_lm * float(errors.dot(errors))
-        return float((errors * errors).dot(self._lm_rows[start:stop]))
+        squared = np.multiply(errors, errors, out=self._squared[start:stop])
+        return float(squared.dot(self._lm_rows[start:stop]))
 
 
 def _rebuilt_row_writer(tasks: Sequence[KeypointPositionTask], model: mujoco.MjModel,
