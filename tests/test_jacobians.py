@@ -38,7 +38,11 @@ from qpretarget.tasks import (
     PolynomialCouplingLaw,
     TendonCouplingTask,
 )
-from qpretarget.tasks.keypoint_position_task import KeypointRowWriter, dofs_below
+from qpretarget.tasks.keypoint_position_task import (
+    KeypointRowWriter,
+    PointJacobians,
+    dofs_below,
+)
 
 FD_STEP = 1e-6
 #: The analytic Jacobian J must satisfy |J - J_fd| <= FD_ATOL + FD_RTOL max|J_fd| entry by
@@ -259,6 +263,50 @@ def test_keypoint_row_writer_refuses_mixed_runs(shadow_hand: RobotModel,
                            FingertipTask(shadow_hand, "thumb", frame="world")], configuration)
     with pytest.raises(InvalidParameter, match="dofs"):
         KeypointRowWriter([FingertipTask(shadow_ur10, "index")], configuration)
+
+
+#: Two trees (so two roots), with a free joint, a ball joint, a slide, hinges, a body
+#: without joints between moving ones, and a body welded to the world.
+TWO_TREES = """
+<mujoco><worldbody>
+  <body name="base" pos="0.1 0.2 0.3">
+    <freejoint/><geom type="sphere" size="0.02"/>
+    <body name="upper" pos="0 0 0.1"><joint type="ball"/><geom type="sphere" size="0.01"/>
+      <body name="welded" pos="0.05 0 0"><geom type="sphere" size="0.01"/>
+        <body name="lower" pos="0 0.1 0"><joint axis="1 0 0"/><joint type="slide"/>
+          <geom type="sphere" size="0.01"/></body></body></body></body>
+  <body name="arm" pos="-0.3 0 0"><joint axis="0 0 1"/><geom type="sphere" size="0.01"/>
+    <body name="hand" pos="0 0.2 0"><joint axis="0 1 0"/><geom type="sphere" size="0.01"/>
+    </body></body>
+  <body name="fixed" pos="0 0 -0.2"><geom type="sphere" size="0.01"/></body>
+</worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_point_jacobians_are_mujocos_for_every_body(seed: int) -> None:
+    """PointJacobians (one product for all points) against ``mj_jac`` point by point, on
+    two trees with free, ball, slide and hinge joints; with one root and with several."""
+    model = mujoco.MjModel.from_xml_string(TWO_TREES)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(seed)
+    mujoco.mj_integratePos(model, data.qpos, rng.normal(size=model.nv), 1.0)
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    every_body = list(range(model.nbody))
+    one_tree = [model.body(name).id for name in ("base", "upper", "welded", "lower")]
+    for bodies in (every_body, one_tree, one_tree[-1:]):
+        points = data.xpos[bodies] + rng.normal(scale=0.05, size=(len(bodies), 3))
+        batch = PointJacobians(model, data, bodies)
+        ours = batch.compute(points) * batch.chains
+        for i, body in enumerate(bodies):
+            theirs = np.zeros((3, model.nv))
+            mujoco.mj_jac(model, data, theirs, None, points[i], body)
+            np.testing.assert_allclose(ours[i], theirs, rtol=0, atol=1e-14)
+    chains = PointJacobians(model, data, every_body).chains[:, 0]
+    # The world and the welded-to-the-world body move with no dof; "welded" with its
+    # ancestors' nine (six of the free joint, three of the ball).
+    assert not chains[0].any() and not chains[model.body("fixed").id].any()
+    assert chains[model.body("welded").id].sum() == 9
 
 
 # --- the CLIK joint-limit gradient ---------------------------------------------------------------

@@ -72,6 +72,115 @@ def dofs_below(model: mujoco.MjModel, body: int) -> np.ndarray:
     return mask
 
 
+def dof_chain(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """A (nv,) mask of the dofs that move ``body``: the dofs of its chain to the world.
+
+    They are the columns ``mj_jac`` fills for a point of ``body`` (it walks the same chain,
+    from the body's last dof, or its nearest moving ancestor's, through ``dof_parentid``).
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> chain = dof_chain(robot.model, robot.hand_body_id)
+        >>> int(chain.sum()) == len(robot.arm_dofs)
+        True
+    """
+    mask = np.zeros(model.nv)
+    while body and not model.body_dofnum[body]:
+        body = int(model.body_parentid[body])
+    if not body:
+        return mask
+    dof = int(model.body_dofadr[body] + model.body_dofnum[body] - 1)
+    while dof >= 0:
+        mask[dof] = 1.0
+        dof = int(model.dof_parentid[dof])
+    return mask
+
+
+#: Where the point offsets d (as [d; -d], flattened) go in the (P, 3, 6) coefficients of
+#: a stack of point Jacobians: the angular block is -[d]x, by (row, column, sign, axis).
+_CROSS_ENTRIES = ((0, 1, 1, 2), (0, 2, -1, 1), (1, 0, -1, 2), (1, 2, 1, 0), (2, 0, 1, 1),
+                  (2, 1, -1, 0))
+
+
+class PointJacobians:
+    r"""MuJoCo's translational Jacobians of points fixed in bodies, all in one product.
+
+    For a point :math:`p` of body :math:`b`, ``mj_jac`` gives, for each dof :math:`j` of
+    :math:`b`'s chain (:func:`dof_chain`), the column
+    :math:`v_j + \omega_j \times (p - c) = v_j - [p - c]_\times \omega_j`, with
+    :math:`(\omega_j, v_j)` the dof's motion axis ``cdof`` and :math:`c` the centre of mass
+    of the subtree of :math:`b`'s root (``subtree_com``), and zero elsewhere. For points
+    :math:`i` stacked, that is one product,
+
+    .. math::
+
+        J = \big(B \, \mathrm{cdof}^T\big) \circ C, \qquad
+        B_i = \big[-[p_i - c_i]_\times \;\; I_3\big]
+
+    with :math:`C` the chains as a mask. :meth:`compute` returns :math:`B\,
+    \mathrm{cdof}^T` unmasked (:attr:`chains` is :math:`C`), so a caller that weighs the
+    rows anyway folds the mask into its weights. It needs what ``mj_jac`` needs: the data's
+    ``cdof`` and ``subtree_com`` up to date (``mj_kinematics`` and ``mj_comPos``, as
+    ``mink.Configuration.update`` runs them).
+
+    Example:
+        >>> import mink
+        >>> from qpretarget.models import load_model
+        >>> robot = load_model("shadow_hand")
+        >>> configuration = mink.Configuration(robot.model, robot.initial_q())
+        >>> model, data = configuration.model, configuration.data
+        >>> body, point = robot.hand_body_id + 3, data.xpos[robot.hand_body_id + 3] + 0.01
+        >>> batch = PointJacobians(model, data, [body])
+        >>> ours = batch.compute(point[None]) * batch.chains
+        >>> theirs = np.zeros((3, model.nv))
+        >>> mujoco.mj_jac(model, data, theirs, None, point, body)
+        >>> bool(np.allclose(ours[0], theirs, atol=1e-15))
+        True
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, bodies: Sequence[int]):
+        count = len(bodies)
+        self.chains = np.array([dof_chain(model, int(body)) for body in bodies])[:, None, :]
+        roots = np.array([int(model.body_rootid[int(body)]) for body in bodies])
+        # One root (a single tree, the usual case): its centre of mass as a view, no gather.
+        self._root_com = (data.subtree_com[int(roots[0])] if (roots == roots[0]).all()
+                          else None)
+        self._root_index = (roots[:, None] * 3 + np.arange(3)).ravel()
+        self._subtree_com = data.subtree_com.reshape(-1)
+        self._cdof_t = data.cdof.T  # (6, nv): angular rows, then linear rows
+        self._coefficients = np.zeros((count, 3, 6))
+        self._coefficients[:, :, 3:] = np.eye(3)
+        self._flat_coefficients = self._coefficients.reshape(-1)
+        self._matrix = self._coefficients.reshape(-1, 6)
+        self._offsets = np.zeros((2, count, 3))  # p - c, then c - p
+        self._flat_offsets = self._offsets.reshape(-1)
+        destination, source = [], []
+        for i in range(count):
+            for row, column, sign, axis in _CROSS_ENTRIES:
+                destination.append(18 * i + 6 * row + column)
+                source.append((0 if sign > 0 else count) * 3 + 3 * i + axis)
+        self._destination, self._source = np.array(destination), np.array(source)
+        self.jacobians = np.zeros((count, 3, model.nv))
+        self._stacked = self.jacobians.reshape(-1, model.nv)
+
+    def compute(self, points: np.ndarray) -> np.ndarray:
+        """The (P, 3, nv) Jacobians at world ``points`` (P, 3), before the chain mask.
+
+        The array is :attr:`jacobians`, a buffer overwritten by the next call.
+        """
+        offsets = self._offsets
+        if self._root_com is not None:
+            np.subtract(points, self._root_com, out=offsets[0])
+        else:
+            np.subtract(points, self._subtree_com.take(self._root_index).reshape(-1, 3),
+                        out=offsets[0])
+        np.negative(offsets[0], out=offsets[1])
+        self._flat_coefficients[self._destination] = self._flat_offsets.take(self._source)
+        np.matmul(self._matrix, self._cdof_t, out=self._stacked)
+        return self.jacobians
+
+
 class KeypointPositionTask(Task):
     r"""Drive one robot keypoint (a point fixed in a body) to a target position.
 
@@ -450,12 +559,13 @@ class KeypointRowWriter:
         self._xpos, self._xmat = data.xpos.reshape(-1), data.xmat.reshape(-1)
         self._points = np.zeros((count, 3))
         self._frame_points = np.zeros((count, 3))
-        self._jac_world = np.zeros((count, 3, nv))
+        self._point_jacobians = PointJacobians(model, data, bodies)
+        self._jac_world = self._point_jacobians.jacobians
         self._jac_frame = np.zeros((count, 3, nv)) if self._hand is not None else self._jac_world
-        # Views made once: the loop then only calls MuJoCo.
-        self._jacobian_arguments = [(self._jac_world[i], self._points[i], int(body))
-                                    for i, body in enumerate(bodies)]
-        self._mask = dofs_below(model, self._hand) if self._hand is not None else None
+        # The columns a task's rows keep: its point's chain, and in the hand frame only the
+        # joints below the palm (P, 1, nv).
+        self._mask = self._point_jacobians.chains * (
+            dofs_below(model, self._hand) if self._hand is not None else 1.0)
         self._row_weights = np.zeros((count, 3, nv))
         self._error_scale = np.zeros((count, 3))
         self._lm_rows = np.zeros(self.rows)
@@ -517,17 +627,11 @@ class KeypointRowWriter:
 
         Call after :meth:`world_points` (the Jacobians are taken at those points).
         """
-        model, data = self.model, self.data
-        for jacobian, point, body in self._jacobian_arguments:
-            mujoco.mj_jac(model, data, jacobian, None, point, body)
-        if self._hand is None:
-            return self._jac_world
-        if self._single is not None:
-            np.dot(self._hand_rotation_t, self._jac_world[0], out=self._jac_frame[0])
-        else:
-            np.matmul(self._hand_rotation_t, self._jac_world, out=self._jac_frame)
-        self._jac_frame *= self._mask
-        return self._jac_frame
+        jacobians = self._point_jacobians.compute(self._points)
+        if self._hand is not None:
+            jacobians = np.matmul(self._hand_rotation_t, jacobians, out=self._jac_frame)
+        jacobians *= self._mask
+        return jacobians
 
     def _checked_records(self) -> np.ndarray:
         records = self._records()
@@ -551,8 +655,7 @@ class KeypointRowWriter:
         """Cache what the rows take from the costs, gains and dampings (they changed)."""
         costs = records[:, _COST]
         self._isotropic = bool(np.all(costs == costs[:, :1]))
-        weights = costs[:, :, None] * (self._mask if self._mask is not None else 1.0)
-        self._row_weights[:] = weights
+        np.multiply(costs[:, :, None], self._mask, out=self._row_weights)
         np.multiply(costs, records[:, _GAIN:_GAIN + 1], out=self._error_scale)
         self._lm_rows[:] = np.repeat(records[:, _LM_DAMPING], 3)
         self._uses_lm = bool(self._lm_rows.any())
@@ -598,12 +701,11 @@ class KeypointRowWriter:
             # take finite values only), until the tasks are bound anew.
             self._checked_records()
             self._targets_set = block is not None
-        model, data, points = self.model, self.data, self._points
+        data, points = self.data, self._points
         np.matmul(self._xmat.take(self._xmat_index).reshape(-1, 3, 3), self._offsets,
                   out=self._points3)
         points += self._xpos.take(self._xpos_index).reshape(-1, 3)
-        for jacobian, point, body in self._jacobian_arguments:
-            mujoco.mj_jac(model, data, jacobian, None, point, body)
+        self._point_jacobians.compute(points)  # into self._jac_world
         if rows is not self._rows_seen or errors is not self._errors_seen:
             self._shaped(rows, errors)
         rows3, weighted = self._rows3, self._weighted
