@@ -684,10 +684,15 @@ def limit_run(controller: QPController, steps: int, seed: int) -> tuple[int, int
 #:   quadprog 0 / 0 / 0 / 7.9e-16
 #:   proxqp 0 / 16-17 / 19-20 / 1.0e-9 (ProxQP's counts vary between runs)
 #:   osqp 0 / 18 / 0 / 8.0e-10
-#:   osqp at its library defaults 0 / 0 / 9908 / 2.6e-3 (the projection keeps it inside)
-#: Every run moved the robot at all 10,000 steps. Failed solves allowed (measured + 40 %):
+#:   osqp at its library defaults 0 / 0-1 / 9906-9908 / 2.4e-3 to 1.1e-2 (the projection
+#:   keeps it inside; its failures are answers more than MAX_PROJECTION outside the box,
+#:   or not "solved"). At OSQP's loose 1e-3 the run is chaotic: rounding (numpy 1.26 or
+#:   2.x, the order of a product) changes which of its steps fail. Over 16 runs, 8 sets of
+#:   seeds with each numpy: 0 failed solves in 13, 1 in 3.
+#: Every run moved the robot at all 10,000 steps. Failed solves allowed (measured + 40 %,
+#: and 2 for OSQP's library defaults):
 LIMIT_FAILURES = {("daqp", "ours"): 0, ("quadprog", "ours"): 0, ("proxqp", "ours"): 24,
-                  ("osqp", "ours"): 25, ("osqp", "osqp library defaults"): 0}
+                  ("osqp", "ours"): 25, ("osqp", "osqp library defaults"): 2}
 #: Every installed solver with our defaults; OSQP also at its library defaults, which are
 #: loose.
 LIMIT_RUNS = [(solver, "ours") for solver in INSTALLED] + (
