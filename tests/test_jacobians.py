@@ -339,3 +339,26 @@ def test_joint_limit_gradient_matches_finite_differences_of_the_criterion(seed: 
     numeric = fd_jacobian(model, q, lambda x: [joint_limit_criterion(x, lower, upper)])[0]
     np.testing.assert_allclose(analytic, numeric, rtol=1e-7, atol=1e-12)
     assert analytic[0] == 0.0
+
+
+@pytest.mark.parametrize("way", ["deepcopy", "pickle"])
+def test_a_copy_of_point_jacobians_computes_on_its_own_data(way: str) -> None:
+    """Copied with its data, a PointJacobians views the copy's data, not the original's."""
+    import copy
+    import pickle
+
+    model = mujoco.MjModel.from_xml_string(TWO_TREES)
+    data = mujoco.MjData(model)
+    bodies = list(range(1, model.nbody))
+    batch = PointJacobians(model, data, bodies)
+    twin_data, twin = (copy.deepcopy((data, batch)) if way == "deepcopy"
+                       else pickle.loads(pickle.dumps((data, batch))))
+    mujoco.mj_integratePos(model, twin_data.qpos, np.linspace(0.1, 1.0, model.nv), 1.0)
+    mujoco.mj_kinematics(model, twin_data)
+    mujoco.mj_comPos(model, twin_data)
+    points = twin_data.xpos[bodies] + 0.01
+    ours = twin.compute(points) * twin.chains
+    for i, body in enumerate(bodies):
+        theirs = np.zeros((3, model.nv))
+        mujoco.mj_jac(model, twin_data, theirs, None, points[i], body)
+        np.testing.assert_allclose(ours[i], theirs, rtol=0, atol=1e-14)

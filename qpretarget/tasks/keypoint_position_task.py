@@ -141,6 +141,7 @@ class PointJacobians:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, bodies: Sequence[int]):
         count = len(bodies)
+        self._arguments = (model, data, tuple(int(body) for body in bodies))
         self.chains = np.array([dof_chain(model, int(body)) for body in bodies])[:, None, :]
         roots = np.array([int(model.body_rootid[int(body)]) for body in bodies])
         # One root (a single tree, the usual case): its centre of mass as a view, no gather.
@@ -163,6 +164,10 @@ class PointJacobians:
         self._destination, self._source = np.array(destination), np.array(source)
         self.jacobians = np.zeros((count, 3, model.nv))
         self._stacked = self.jacobians.reshape(-1, model.nv)
+
+    def __reduce__(self) -> tuple:
+        # Its buffers are views of the MuJoCo data: a copy is built anew on the copied data.
+        return (PointJacobians, self._arguments)
 
     def compute(self, points: np.ndarray) -> np.ndarray:
         """The (P, 3, nv) Jacobians at world ``points`` (P, 3), before the chain mask.
