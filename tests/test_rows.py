@@ -7,17 +7,21 @@ import mink
 import mujoco
 import numpy as np
 import pytest
+import qpsolvers
 
-from qpretarget.solvers import solve_ik
+from qpretarget.solvers import SolverNames, solve_ik
+from qpretarget.solvers.mink_internals import PublicLieOperations
 from qpretarget.solvers.rows import (
     BoxBounds,
     FrameRowWriter,
-    ResidualRowWriter,
     row_writers,
     split_limits,
 )
 
 DT = 0.01
+#: The exact solvers to compare with mink.solve_ik, which solves through qpsolvers.
+EXACT = [solver for solver in SolverNames(exact=True, installed=True)
+         if solver in qpsolvers.available_solvers]
 #: Relative bound on |ours - mink| / max|mink| with an exact solver (measured <= 1e-12).
 SAME = 1e-9
 
@@ -63,7 +67,7 @@ def posture(model: mujoco.MjModel, offset: float) -> tuple[mink.Configuration, l
 
 
 @pytest.mark.parametrize("sign", [1.0, -1.0])  # the upper bounds bind, or the lower ones
-@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+@pytest.mark.parametrize("solver", EXACT)
 def test_two_configuration_limits_intersect_as_minks_rows_do(solver: str, sign: float) -> None:
     """The second limit takes the "not first" branch of the full-index box."""
     model = mujoco.MjModel.from_xml_string(CHAIN.replace('limited="false"',
@@ -79,7 +83,7 @@ def test_two_configuration_limits_intersect_as_minks_rows_do(solver: str, sign: 
 
 
 @pytest.mark.parametrize("sign", [1.0, -1.0])
-@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+@pytest.mark.parametrize("solver", EXACT)
 def test_a_limit_on_some_dofs_only_leaves_the_others_free(solver: str, sign: float) -> None:
     model = mujoco.MjModel.from_xml_string(CHAIN)
     configuration, tasks = posture(model, 3.0 * sign)
@@ -232,12 +236,21 @@ def test_a_frame_task_writes_minks_own_residual(frame_type: str, load_robot) -> 
     assert worst <= 1e-12
 
 
-def test_a_frame_task_without_minks_compiled_operations_takes_its_own_residual(
+def test_a_frame_task_without_minks_compiled_operations_takes_minks_public_se3(
         monkeypatch) -> None:
+    """With MINK_DISABLE_NATIVE (mink's own switch to its Python SE3), the frame rows are
+    formed with mink.SE3 too, and still give the task's own residual."""
     model = mujoco.MjModel.from_xml_string(CHAIN)
-    configuration = mink.Configuration(model)
+    configuration = mink.Configuration(model, np.array([0.3, -0.4, 0.2]))
     task = mink.FrameTask("tip", "site", position_cost=1.0, orientation_cost=1.0)
+    task.set_target(mink.SE3.from_translation(np.array([0.2, 0.1, 0.05])))
     monkeypatch.setenv("MINK_DISABLE_NATIVE", "1")
-    assert isinstance(row_writers([task], configuration)[0], ResidualRowWriter)
+    (writer,) = row_writers([task], configuration)
+    assert isinstance(writer, FrameRowWriter)
+    assert writer._operations is PublicLieOperations
+    rows, errors = np.zeros((6, model.nv)), np.zeros(6)
+    writer.write(rows, errors)
+    theirs = task.compute_qp_residual(configuration)
+    assert relative(rows, theirs[0]) <= 1e-12 and relative(errors, theirs[1]) <= 1e-12
     monkeypatch.delenv("MINK_DISABLE_NATIVE")
-    assert isinstance(row_writers([task], configuration)[0], FrameRowWriter)
+    assert row_writers([task], configuration)[0]._operations is not PublicLieOperations

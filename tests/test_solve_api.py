@@ -37,6 +37,8 @@ from qpretarget.models import RobotModel
 from qpretarget.solvers import (
     HierarchicalIKSolver,
     IKSolver,
+    SolverNames,
+    installed_solvers,
     solve_hierarchy,
     solve_ik,
 )
@@ -56,9 +58,10 @@ pytestmark = [
 ]
 
 DT = 0.01
-INSTALLED = sorted(qpsolvers.available_solvers)
-#: The exact solvers the equality with mink is asserted for.
-EXACT = ("daqp", "quadprog")
+INSTALLED = installed_solvers()
+#: The exact solvers the equality with mink is asserted for: those whose back-end declares
+#: itself exact (mink solves through qpsolvers, so it must know them too: exact_solver).
+EXACT = list(SolverNames(exact=True))
 MODELS = ("shadow_hand", "shadow_ur10")
 #: max |v - v_mink| / max |v_mink| allowed (issue 9). Measured over 8 seeded cases per
 #: problem below: at most 2.2e-12 with quadprog and 1.9e-12 with DAQP (shadow_ur10,
@@ -69,6 +72,8 @@ MINK_RTOL = 1e-9
 def exact_solver(solver: str) -> str:
     if solver not in INSTALLED:
         pytest.skip(f"QP solver {solver} is not installed: pip install qpsolvers[{solver}]")
+    if solver not in qpsolvers.available_solvers:
+        pytest.skip(f"qpsolvers does not know {solver}, so mink cannot solve with it")
     return solver
 
 

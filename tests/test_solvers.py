@@ -1,10 +1,12 @@
 """The QP back-ends of ``qpretarget.solvers``: known small QPs, the primal residual,
 failures without exceptions, persistent workspaces and warm starts, the registry.
 
-Every test runs over every solver qpsolvers finds (``sorted(qpsolvers.available_solvers)``)
-and reads what that solver achieves from :data:`BEHAVIOUR`. An installed solver without an
-entry there fails (:func:`behaviour`): its accuracy has to be measured and written down
-before the suite passes, rather than being skipped.
+Every test runs over every installed solver (:func:`installed_solvers`: the registered
+back-ends and what qpsolvers finds) and reads what that solver achieves from
+:data:`BEHAVIOUR`, and what its back-end can do from its declared capabilities. An
+installed solver that is neither exact nor in :data:`BEHAVIOUR` fails (:func:`behaviour`):
+its accuracy has to be measured and written down before the suite passes, rather than
+being skipped.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from qpretarget.solvers import (
     BACKENDS,
     QPBackend,
     QPResult,
+    backend_capabilities,
     installed_solvers,
     make_backend,
     register_backend,
@@ -41,53 +44,57 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:OSQP exited with status"),
 ]
 
-INSTALLED = sorted(qpsolvers.available_solvers)
+INSTALLED = installed_solvers()
 
 
 @dataclass(frozen=True)
 class Behaviour:
     """What one solver achieves on the small QPs of this file, per route.
 
+    Which route a solver has, and whether it keeps a workspace, its back-end declares
+    (``BACKENDS``, :func:`backend_capabilities`); only the measured accuracy is here.
+
     Attributes:
-        adapter: Our back-end class for it (the ``persistent=True`` route), or None when
-            it only runs through qpsolvers.
-        adapter_atol: Bound on max|x - x*| through the adapter.
+        adapter_atol: Bound on max|x - x*| through the registered back-end (the
+            ``persistent=True`` route).
         qpsolvers_atol: The same through ``qpsolvers.solve_problem`` (the solver's own
             default tolerances).
-        workspace: The adapter's attribute holding a solver workspace kept between solves
-            (set up once per problem shape), or None.
     """
 
-    adapter: type[QPBackend] | None
     adapter_atol: float
     qpsolvers_atol: float
-    workspace: str | None = None
+
+
+#: The bound of a back-end that declares itself exact (an active-set or direct solver
+#: answers these QPs to rounding: DAQP and quadprog measured 1.4e-16).
+EXACT_ATOL = 1e-12
 
 
 #: Measured (max |x - x*| over the four known QPs at three objective scales, and over the
 #: warm-start sequence) with numpy 2.4, daqp 0.11, osqp 1.1.3, proxsuite 0.8, quadprog
 #: 0.1.14, qpsolvers 4.13:
 BEHAVIOUR: dict[str, Behaviour] = {
-    # Active-set, exact: measured 1.4e-16 (both routes); bound 1e-12.
-    "daqp": Behaviour(DaqpBackend, 1e-12, 1e-12),
-    "quadprog": Behaviour(QuadprogBackend, 1e-12, 1e-12),
+    # Exact solvers (daqp, quadprog) are not listed: they declare it (EXACT_ATOL).
     # Ours (eps 1e-10, polishing with 50 refinement steps): measured 0 on the known QPs,
     # 1.1e-16 on the warm-start sequence; bound 1e-12. qpsolvers' defaults (eps 1e-3):
     # measured 3.9e-4 (the box QP); bound 1e-3.
-    "osqp": Behaviour(OsqpBackend, 1e-12, 1e-3, workspace="_solver"),
+    "osqp": Behaviour(1e-12, 1e-3),
     # Ours (eps_abs 1e-9): measured 9.6e-7 (the QP with an equality and an inequality,
     # whose residual is 3.5e-10: ProxQP stops on its dual tolerance); bound 1e-6.
     # qpsolvers' defaults: measured 3.0e-5; bound 1e-4.
-    "proxqp": Behaviour(ProxqpBackend, 1e-6, 1e-4, workspace="_qp"),
+    "proxqp": Behaviour(1e-6, 1e-4),
 }
 
 
 def behaviour(solver: str) -> Behaviour:
-    """The solver's entry of :data:`BEHAVIOUR`; a failure (not a skip) when it has none."""
-    if solver not in BEHAVIOUR:
-        pytest.fail(f"{solver} is installed but has no entry in BEHAVIOUR: measure its "
-                    "accuracy on these QPs and add it")
-    return BEHAVIOUR[solver]
+    """The solver's entry of :data:`BEHAVIOUR`, or the exact bound for a back-end that
+    declares itself exact; a failure (not a skip) otherwise."""
+    if solver in BEHAVIOUR:
+        return BEHAVIOUR[solver]
+    if backend_capabilities(solver).exact:
+        return Behaviour(EXACT_ATOL, EXACT_ATOL)
+    pytest.fail(f"{solver} is installed, is not exact and has no entry in BEHAVIOUR: "
+                "measure its accuracy on these QPs and add it")
 
 
 def installed(solver: str) -> Behaviour:
@@ -97,20 +104,22 @@ def installed(solver: str) -> Behaviour:
     return behaviour(solver)
 
 
-def test_every_installed_solver_has_a_behaviour_entry() -> None:
-    missing = sorted(set(INSTALLED) - set(BEHAVIOUR))
-    assert not missing, f"installed solvers without a BEHAVIOUR entry: {missing}"
-    for solver in INSTALLED:
-        assert behaviour(solver).adapter is BACKENDS.get(solver), solver
+def test_every_installed_solver_is_exact_or_has_a_behaviour_entry() -> None:
+    missing = sorted(solver for solver in INSTALLED if solver not in BEHAVIOUR
+                     and not backend_capabilities(solver).exact)
+    assert not missing, f"installed iterative solvers without a BEHAVIOUR entry: {missing}"
 
 
 ROUTES = ["adapter", "qpsolvers"]
 
 
 def backend_for(solver: str, route: str) -> QPBackend:
-    known = behaviour(solver)
-    if route == "adapter" and known.adapter is None:
-        pytest.skip(f"{solver} has no adapter of ours: it runs through qpsolvers only")
+    behaviour(solver)
+    if route == "adapter" and solver not in BACKENDS:
+        pytest.skip(f"{solver} has no back-end in the registry: it runs through qpsolvers "
+                    "only")
+    if route == "qpsolvers" and solver not in qpsolvers.available_solvers:
+        pytest.skip(f"qpsolvers does not know {solver}: it runs through its back-end only")
     return make_backend(solver, persistent=route == "adapter")
 
 
@@ -367,13 +376,15 @@ def _problem(rng: np.random.Generator, n: int = 6):
 
 
 WORKSPACE_SOLVERS = [solver for solver in INSTALLED
-                     if solver in BEHAVIOUR and BEHAVIOUR[solver].workspace]
+                     if backend_capabilities(solver).kept_workspace is not None]
 
 
 @pytest.mark.parametrize("solver", WORKSPACE_SOLVERS)
 def test_workspace_is_kept_for_one_shape_and_remade_for_another(solver: str) -> None:
+    """The attribute a back-end declares (``Capabilities.kept_workspace``) holds one
+    workspace per problem shape, kept from solve to solve."""
     backend = backend_for(solver, "adapter")
-    attribute = behaviour(solver).workspace
+    attribute = backend_capabilities(solver).kept_workspace
     rng = np.random.default_rng(0)
     assert backend.solve(*_problem(rng)).found
     workspace = getattr(backend, attribute)
@@ -524,17 +535,19 @@ def test_unknown_solver_names_the_installed_ones_and_pip() -> None:
         assert solver in message
 
 
-def test_installed_solvers_is_qpsolvers_list() -> None:
-    assert installed_solvers() == sorted(qpsolvers.available_solvers) == INSTALLED
+def test_installed_solvers_are_the_registered_ones_and_qpsolvers() -> None:
+    registered = {name for name, cls in BACKENDS.items() if cls.is_installed()}
+    assert installed_solvers() == sorted(registered | set(qpsolvers.available_solvers))
+    assert installed_solvers() == INSTALLED
 
 
 @pytest.mark.parametrize("solver", INSTALLED)
 def test_make_backend_routes(solver: str) -> None:
-    known = behaviour(solver)
     backend = make_backend(solver)
-    assert type(backend) is (known.adapter or QpsolversBackend) and backend.name == solver
-    fallback = make_backend(solver, persistent=False)
-    assert type(fallback) is QpsolversBackend and fallback.name == solver
+    assert type(backend) is BACKENDS.get(solver, QpsolversBackend) and backend.name == solver
+    if solver in qpsolvers.available_solvers:
+        fallback = make_backend(solver, persistent=False)
+        assert type(fallback) is QpsolversBackend and fallback.name == solver
 
 
 def test_register_backend_replaces_the_adapter_of_a_solver() -> None:

@@ -4,7 +4,9 @@
 * :func:`solve_hierarchy` / :class:`HierarchicalIKSolver`: strict priorities, one QP per
   level, hard limits at every level;
 * QP back-ends, one module each behind a registry (:func:`make_backend`), each returning a
-  :class:`QPResult` with the primal residual, iterations and solve time.
+  :class:`QPResult` with the primal residual, iterations and solve time, and each declaring
+  what it can do (:class:`Capabilities`, :func:`backend_capabilities`); a user's back-end
+  registers with one call (:func:`register_backend`).
 
 Example:
     >>> import mink
@@ -19,6 +21,7 @@ Example:
 """
 
 from .backend import INFINITE_BOUND as INFINITE_BOUND
+from .backend import Capabilities as Capabilities
 from .backend import QPBackend as QPBackend
 from .backend import QPResult as QPResult
 from .hierarchy import SOLVERS_TAKING_DEPENDENT_EQUALITIES as SOLVERS_TAKING_DEPENDENT_EQUALITIES
@@ -28,6 +31,12 @@ from .hierarchy import solve_hierarchy as solve_hierarchy
 from .ik_solver import IKSolver as IKSolver
 from .ik_solver import solve_ik as solve_ik
 from .registry import BACKENDS as BACKENDS
+from .registry import DeclaredValues as DeclaredValues
+from .registry import SolverNames as SolverNames
+from .registry import backend_capabilities as backend_capabilities
+from .registry import backend_class as backend_class
 from .registry import installed_solvers as installed_solvers
 from .registry import make_backend as make_backend
 from .registry import register_backend as register_backend
+from .registry import registered_backend as registered_backend
+from .registry import unregister_backend as unregister_backend

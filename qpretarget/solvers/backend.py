@@ -9,7 +9,8 @@ Every back-end solves
 
 and never raises on a failed solve: it returns ``found=False`` with the solver's own words
 in ``status`` (a back-end's exception is caught and its message kept), so the caller decides
-what a failure means (:mod:`qpretarget.control.safety` holds the configuration).
+what a failure means (:mod:`qpretarget.control.safety` holds the configuration). Each
+back-end declares what it can do (:class:`Capabilities`) on its class.
 
 Example:
     >>> import numpy as np
@@ -23,13 +24,17 @@ Example:
 from __future__ import annotations
 
 import abc
+import dataclasses
 import importlib
+import importlib.util
 import math
 import time
 import types
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from ..exceptions import InvalidParameter
 
 #: Bounds beyond this magnitude are "no bound" for solvers that want finite numbers.
 INFINITE_BOUND = 1e20
@@ -193,11 +198,106 @@ def guarded_solve(backend: QPBackend, *problem: np.ndarray | None) -> QPResult:
     return result
 
 
+@dataclasses.dataclass(frozen=True)
+class Capabilities:
+    """What a QP back-end can do: declared once, on its class (:attr:`QPBackend.capabilities`).
+
+    The controllers, the hierarchy, the benchmarks and the tests read these instead of
+    keeping lists of solver names, so a back-end registered with
+    :func:`~qpretarget.solvers.register_backend` is treated by what it declares. The
+    defaults describe a back-end that solves the whole problem of the module docstring
+    iteratively, with no warm start: a user's back-end declares what it does better (or
+    cannot do).
+
+    Attributes:
+        exact: An active-set or direct solver: its answer is the QP's minimiser to
+            rounding, not to an iterative tolerance (DAQP, quadprog; not OSQP or ProxQP).
+            The benchmarks take an exact solver's answer as the reference.
+        real_time: Measured to keep ``qp-hierarchy`` (one QP per level) within a 10 ms
+            control period on the real stream (``qpretarget.control.hierarchy``);
+            ``qp-hierarchy`` built with any other solver warns that it is not for a
+            real-time loop.
+        real_time_measurement: What was measured when it was not real-time (the warning
+            quotes it); empty when nothing was.
+        warm_start: Starts a solve from what the last one left (active set, iterates).
+        kept_workspace: The attribute holding a solver workspace that is set up once per
+            problem shape and kept between solves, or None.
+        equalities: Takes equality rows ``A x = b`` (hard tasks, a hierarchy's lower
+            levels); a problem with some is refused at construction otherwise.
+        inequalities: Takes general rows ``G x <= h`` (limits that are not box bounds);
+            a problem with some is refused at construction otherwise.
+        dependent_equalities: Solves consistent but linearly dependent equality rows
+            correctly, so the hierarchy hands it the kept rows as they are instead of an
+            orthonormal basis of them (an SVD a level).
+
+    Example:
+        >>> from qpretarget.solvers import backend_capabilities
+        >>> class BoxOnly(QPBackend):
+        ...     name = "box-only"
+        ...     capabilities = Capabilities(exact=True, equalities=False, inequalities=False)
+        ...     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None):
+        ...         raise NotImplementedError
+        >>> BoxOnly.capabilities.exact, BoxOnly.capabilities.equalities
+        (True, False)
+        >>> backend_capabilities("daqp").exact, backend_capabilities("osqp").exact
+        (True, False)
+    """
+
+    exact: bool = False
+    real_time: bool = False
+    real_time_measurement: str = ""
+    warm_start: bool = False
+    kept_workspace: str | None = None
+    equalities: bool = True
+    inequalities: bool = True
+    dependent_equalities: bool = False
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """The names of the capabilities, in declaration order.
+
+        Example:
+            >>> Capabilities.names()[:2]
+            ['exact', 'real_time']
+        """
+        return [field.name for field in dataclasses.fields(cls)]
+
+
+def check_rows_taken(backend: QPBackend, equalities: bool, inequalities: bool) -> None:
+    """Refuse, at construction, a problem with rows that ``backend`` declares it cannot take.
+
+    Args:
+        backend: The back-end that will solve the problem.
+        equalities: Whether the problem has equality rows (hard tasks, lower levels).
+        inequalities: Whether it has general inequality rows (limits other than boxes).
+
+    Raises:
+        InvalidParameter: Naming the rows, the solver and what to do instead.
+
+    Example:
+        >>> from qpretarget.solvers import make_backend
+        >>> check_rows_taken(make_backend("quadprog"), equalities=True, inequalities=True)
+    """
+    capabilities = backend.capabilities
+    if equalities and not capabilities.equalities:
+        rows, cause = ("equality rows (A x = b)", "hard tasks (constraints=, coupling='hard') "
+                       "or the levels below the first of a hierarchy")
+    elif inequalities and not capabilities.inequalities:
+        rows, cause = ("inequality rows (G x <= h)", "limits that are not box bounds, such "
+                       "as collision avoidance")
+    else:
+        return
+    raise InvalidParameter(
+        f"QP solver {backend.name!r} takes no {rows} (its back-end's Capabilities say so), "
+        f"and this problem has some, from {cause}. Choose a solver that takes them (e.g. "
+        "solver='daqp'), or leave those tasks or limits out.")
+
+
 class QPBackend(abc.ABC):
     """A QP solver behind one ``solve`` call; subclasses may keep a workspace.
 
-    Subclasses set :attr:`name`, implement :meth:`solve` and register with
-    :func:`~qpretarget.solvers.register_backend`.
+    Subclasses set :attr:`name`, implement :meth:`solve`, declare what they can do in
+    :attr:`capabilities` and register with :func:`~qpretarget.solvers.register_backend`.
 
     Example:
         >>> class Zero(QPBackend):
@@ -210,6 +310,11 @@ class QPBackend(abc.ABC):
     """
 
     name: str = ""
+    #: What this back-end can do (:class:`Capabilities`); read by the registry's queries.
+    capabilities: Capabilities = Capabilities()
+    #: The module the back-end imports its solver from; the back-end counts as installed
+    #: when that module can be found (:meth:`is_installed`). None: nothing to import.
+    library: ClassVar[str | None] = None
     #: Whether :meth:`solve` itself never reports ``found`` with a non-finite ``x`` (ours
     #: check; a user's back-end is checked by :func:`guarded_solve`).
     finite_when_found: bool = False
@@ -221,6 +326,17 @@ class QPBackend(abc.ABC):
     def __init__(self, **options: Any):
         self.options = dict(options)
         self.previous: np.ndarray | None = None
+
+    @classmethod
+    def is_installed(cls) -> bool:
+        """Whether the solver library of :attr:`library` can be imported here.
+
+        Example:
+            >>> from qpretarget.solvers.quadprog_backend import QuadprogBackend
+            >>> QuadprogBackend.is_installed()
+            True
+        """
+        return cls.library is None or importlib.util.find_spec(cls.library) is not None
 
     def reset(self) -> None:
         """Drop the workspace and the warm start."""

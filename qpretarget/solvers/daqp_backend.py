@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .active_set import SOLVED_ON_KEPT_ACTIVE_SET, BoxActiveSet
-from .backend import INFINITE_BOUND, QPBackend, QPResult, box_excess
+from .backend import INFINITE_BOUND, Capabilities, QPBackend, QPResult, box_excess
 from .registry import register_backend
 
 
@@ -39,6 +39,14 @@ class DaqpBackend(QPBackend):
 
     finite_when_found = True
     name = "daqp"
+    library = "daqp"
+    # An exact dual active-set solver, warm-started from the last active set, that drops
+    # linearly dependent equality rows itself (the hierarchy hands it its kept rows as
+    # they are). qp-hierarchy on the real stream (control/hierarchy.py): step median 0.18-0.20 ms,
+    # p99 4.4-8.4 ms, 0-0.3 % of steps over 10 ms, no failed solve. The daqp.Model it
+    # keeps serves box-only problems (``_box_workspace``), not every shape: not declared.
+    capabilities = Capabilities(exact=True, real_time=True, warm_start=True,
+                                dependent_equalities=True)
 
     def __init__(self, warm_start: bool = True, active_set_first: bool = True,
                  **options: Any):

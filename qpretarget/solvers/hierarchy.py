@@ -19,11 +19,12 @@ optimal solutions of the levels above, with the limits hard at every level: chan
 adding a lower-level task never changes a higher level's residual (to the solver's
 tolerance). mink offers weights only; the paper's null-space method has no inequalities.
 
-DAQP takes the kept rows as they are (it drops linearly dependent equalities itself); the
-other solvers get an orthonormal basis of them from an SVD
-(:data:`SOLVERS_TAKING_DEPENDENT_EQUALITIES`). A level below the first whose solve fails
-keeps the level above's solution (counted in the result); with DAQP it is first solved
-again on a basis of the same rows (``basis_retries``).
+A back-end that declares ``dependent_equalities`` (DAQP: it drops linearly dependent
+equalities itself; :class:`~qpretarget.solvers.backend.Capabilities`) takes the kept rows as
+they are; the others get an orthonormal basis of them from an SVD. A level below the first
+whose solve fails keeps the level above's solution (counted in the result); with a back-end
+that took the rows as they are, it is first solved again on a basis of the same rows
+(``basis_retries``).
 
 Example:
     >>> import mink
@@ -55,14 +56,23 @@ import numpy as np
 
 from ..exceptions import InvalidParameter, NoSolutionFound
 from ..tasks.keypoint_position_task import KeypointPositionTask
-from .backend import MAX_PROJECTION, QPBackend, QPResult, box_excess, clip, guarded_solve
+from .backend import (
+    MAX_PROJECTION,
+    QPBackend,
+    QPResult,
+    box_excess,
+    check_rows_taken,
+    clip,
+    guarded_solve,
+)
 from .ik_solver import RebuiltWhenCopied, cached_solver
-from .registry import make_backend
+from .registry import SolverNames, make_backend
 from .rows import Equalities, row_writers, split_limits
 
-#: Solvers measured to solve equality constraints whose rows are linearly dependent (but
-#: consistent) correctly, so the hierarchy can skip reducing them to a basis.
-SOLVERS_TAKING_DEPENDENT_EQUALITIES = frozenset({"daqp"})
+#: The registered solvers whose back-end declares that it solves equality rows that are
+#: linearly dependent (but consistent) correctly, so the hierarchy skips reducing them to
+#: a basis (``Capabilities.dependent_equalities``; a live view of the registry).
+SOLVERS_TAKING_DEPENDENT_EQUALITIES = SolverNames(dependent_equalities=True)
 
 #: Slack [rad or m] on the box bounds of the levels below the first: the bounds a higher
 #: level left active are implied by the kept equalities, and rounding then makes them look
@@ -157,7 +167,8 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
         levels: Task lists, highest priority first.
         limits: mink limits (None: one ``mink.ConfigurationLimit``), hard at every level.
         constraints: Hard tasks, imposed at level 1 and kept below it.
-        solver: A solver of ``qpsolvers.available_solvers``; each level keeps a back-end
+        solver: A solver of :func:`~qpretarget.solvers.installed_solvers` whose back-end
+            takes equality rows (with more than one level); each level keeps a back-end
             of its own, so that its workspace and warm start last from solve to solve.
         damping: Tikhonov damping at every level [cost]/[rad]^2.
         rank_tolerance: Relative singular-value cut-off of the kept rows' basis.
@@ -254,7 +265,11 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
         self.lower, self.upper = self._box.lower, self._box.upper
         self._slack_lower, self._slack_upper = np.zeros(nv), np.zeros(nv)
         self._above, self._below = np.zeros(nv), np.zeros(nv)
-        self._reduce = self.solver not in SOLVERS_TAKING_DEPENDENT_EQUALITIES
+        capabilities = self.backends[0].capabilities
+        self._reduce = not capabilities.dependent_equalities
+        check_rows_taken(self.backends[0],
+                         equalities=bool(self.constraints) or len(self.levels) > 1,
+                         inequalities=bool(self._inequalities.limits))
 
     #: What a copy is made of: the arguments and each level's back-end.
     _COPIED = ("configuration", "levels", "limits", "constraints", "solver", "damping",

@@ -43,7 +43,7 @@ import mink
 import numpy as np
 
 from ..exceptions import NoSolutionFound
-from .backend import QPBackend, QPResult, guarded_solve
+from .backend import QPBackend, QPResult, check_rows_taken, guarded_solve
 from .registry import make_backend
 from .rows import DenseTask, Equalities, row_writers, split_limits
 
@@ -95,11 +95,12 @@ class IKSolver(RebuiltWhenCopied):
         limits: mink limits; None is mink's default (one ``mink.ConfigurationLimit``),
             ``[]`` none.
         constraints: Tasks imposed exactly, :math:`J \\Delta q = -\\alpha e`.
-        solver: A solver of ``qpsolvers.available_solvers``.
+        solver: A solver of :func:`~qpretarget.solvers.installed_solvers` (a registered
+            back-end, or one of ``qpsolvers.available_solvers``).
         damping: Tikhonov damping :math:`\\lambda` on :math:`H`'s diagonal (mink's
             ``damping``) [cost]/[rad]^2.
-        persistent: Use our adapter with a kept workspace (DAQP, OSQP, ProxQP, quadprog);
-            False goes through ``qpsolvers.solve_problem``.
+        persistent: Use the registered back-end (ours keep a workspace: DAQP, OSQP,
+            ProxQP, quadprog); False goes through ``qpsolvers.solve_problem``.
         solver_options: Settings passed to the back-end.
 
     Attributes:
@@ -143,6 +144,8 @@ class IKSolver(RebuiltWhenCopied):
         self._writers = row_writers(self.tasks, configuration, self._dense)
         self._box, self._inequalities = split_limits(self.limits, configuration)
         self._equalities = Equalities(self.constraints, configuration)
+        check_rows_taken(self.backend, equalities=bool(self.constraints),
+                         inequalities=bool(self._inequalities.limits))
         nv = configuration.model.nv
         count = sum(writer.rows for writer in self._writers)
         self._rows, self._errors = np.zeros((count, nv)), np.zeros(count)
@@ -267,7 +270,7 @@ def solve_ik(configuration: mink.Configuration, tasks: Sequence[Any], dt: float,
         configuration: Robot configuration (kinematics up to date).
         tasks: mink tasks.
         dt: Integration time step [s].
-        solver: A solver of ``qpsolvers.available_solvers``.
+        solver: A solver of :func:`~qpretarget.solvers.installed_solvers`.
         damping: Tikhonov damping on :math:`H`'s diagonal (mink's ``damping``).
         safety_break: As mink: raise if the configuration is outside its limits.
         limits: mink limits; None: one ``mink.ConfigurationLimit``; ``[]``: none.

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .backend import QPBackend, QPResult, box_excess, objective_scale
+from .backend import Capabilities, QPBackend, QPResult, box_excess, objective_scale
 from .registry import register_backend
 
 #: Status of a problem solved without OSQP: no inequality is active at its solution.
@@ -59,6 +59,16 @@ class OsqpBackend(QPBackend):
     # copies set it up anew, the original too (QPBackend.__getstate__).
     fresh_on_copy = ("_solver", "_shape")
     name = "osqp"
+    library = "osqp"
+    # Iterative (ADMM) to eps 1e-10, warm-started in its kept workspace. Not real-time
+    # in qp-hierarchy, as measured on the real stream (control/hierarchy.py).
+    capabilities = Capabilities(
+        warm_start=True, kept_workspace="_solver",
+        real_time_measurement=(
+            "its step took 2.8-8.3 ms at the median and 44-65 ms at the 99th percentile "
+            "(27-43 % of steps over a 10 ms period) and 1.8 % of its solves failed: OSQP "
+            "iterates to a tolerance, about 1,500 iterations a step on the lower levels, "
+            "where DAQP takes 0.2 ms at the median, exactly"))
 
     def __init__(self, **options: Any):
         if not options:

@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
-from .backend import QPBackend, QPResult, finite_bounds, objective_scale
+from .backend import Capabilities, QPBackend, QPResult, finite_bounds, objective_scale
 
 
 class QpsolversBackend(QPBackend):
-    """Any solver of ``qpsolvers.available_solvers``, through ``qpsolvers.solve_problem``."""
+    """Any solver of ``qpsolvers.available_solvers``, through ``qpsolvers.solve_problem``.
+
+    Its :attr:`capabilities` are the solver's (:meth:`capabilities_of`): qpsolvers sets
+    a solver up anew at every call, so nothing is kept between solves (the previous
+    solution goes in as ``initvals``, which a solver may ignore).
+
+    Example:
+        >>> QpsolversBackend("quadprog").capabilities.exact
+        True
+    """
 
     finite_when_found = True
+    library = "qpsolvers"
 
     def __init__(self, solver: str, **options: Any):
         super().__init__(**options)
@@ -19,6 +30,27 @@ class QpsolversBackend(QPBackend):
 
         self._qpsolvers = qpsolvers
         self.name = solver
+        self.capabilities = self.capabilities_of(solver)
+
+    @classmethod
+    def capabilities_of(cls, solver: str) -> Capabilities:
+        """What ``solver`` can do through qpsolvers: the properties of the solver itself
+        (``exact``, ``dependent_equalities``) as our back-end of that name declares them,
+        none of what our back-ends add (a kept workspace, a warm start, a real-time loop).
+
+        Example:
+            >>> QpsolversBackend.capabilities_of("daqp").dependent_equalities
+            True
+            >>> QpsolversBackend.capabilities_of("daqp").real_time
+            False
+        """
+        from .registry import built_in_backend
+
+        ours = built_in_backend(solver)
+        if ours is None:
+            return cls.capabilities
+        return dataclasses.replace(cls.capabilities, exact=ours.capabilities.exact,
+                                   dependent_equalities=ours.capabilities.dependent_equalities)
 
     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult:
         invalid = self._invalid(H, c, lower, upper, A, b, G, h)

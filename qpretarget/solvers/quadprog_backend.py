@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .backend import INFINITE_BOUND, QPBackend, QPResult, objective_scale
+from .backend import INFINITE_BOUND, Capabilities, QPBackend, QPResult, objective_scale
 from .registry import register_backend
 
 
@@ -23,6 +23,11 @@ class QuadprogBackend(QPBackend):
 
     finite_when_found = True
     name = "quadprog"
+    library = "quadprog"
+    # An exact dual active-set solver, started cold at every solve. qp-hierarchy on the
+    # real stream (control/hierarchy.py): step median 0.53 ms, p99 8.9 ms, 0.5 % of steps
+    # over 10 ms, no failed solve.
+    capabilities = Capabilities(exact=True, real_time=True)
 
     def __init__(self, **options: Any):
         super().__init__(**options)

@@ -12,8 +12,8 @@ buffer at every solve, reading the task's parameters then (so edits between solv
 * tasks with a ``qp_rows_into(configuration, rows, errors)`` method and a fixed ``k``
   (:class:`~qpretarget.tasks.PalmPoseTask`);
 * ``mink.PostureTask`` on a model of hinge and slide joints: :math:`W = \mathrm{diag}(w)`;
-* ``mink.FrameTask`` (a body, site or geom): mink's own compiled SE(3) operations, with the
-  rows formed in one product (:class:`FrameRowWriter`).
+* ``mink.FrameTask`` (a body, site or geom): mink's own SE(3) operations, with the rows
+  formed in one product (:class:`FrameRowWriter`).
 
 Any other mink task falls back to its own ``compute_qp_residual`` (rows copied into the
 buffer) or, where it has none, ``compute_qp_objective`` (added to :math:`H` and :math:`c`).
@@ -22,6 +22,9 @@ Limits: ``mink.ConfigurationLimit``, ``mink.VelocityLimit`` and
 :class:`~qpretarget.limits.JointPositionBoxLimit` become box bounds on :math:`\Delta q` (the
 same feasible set as their rows :math:`G \Delta q \le h`); any other limit gives its own
 ``compute_qp_inequalities``.
+
+The private names of mink these routes read are all in :mod:`.mink_internals`, each with
+a fallback to mink's public API.
 
 Example:
     >>> import mink
@@ -36,7 +39,6 @@ Example:
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -49,6 +51,12 @@ from mink.tasks import BaseTask
 from ..exceptions import InvalidTaskDefinition
 from ..limits.joint_position_box import JointPositionBoxLimit
 from ..tasks.keypoint_position_task import KeypointPositionTask, KeypointRowWriter
+from .mink_internals import (
+    frame_id_lookup,
+    lie_operations,
+    limits_ball_joints,
+    posture_leaves_dofs_out,
+)
 
 _ONE_DOF = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
@@ -119,17 +127,6 @@ class PostureRowWriter(RowWriter):
         return lm_damping * float(weighted.dot(weighted)) if lm_damping else 0.0
 
 
-def _mink_lie_operations() -> Any:
-    """mink's compiled SE(3) operations (``mink.lie._lie_ops_c``), or None without them."""
-    if os.environ.get("MINK_DISABLE_NATIVE", ""):
-        return None  # mink then computes with its Python SE3, and so must we
-    try:
-        from mink.lie import _lie_ops_c
-    except ImportError:
-        return None
-    return _lie_ops_c
-
-
 class FrameRowWriter(RowWriter):
     r"""``mink.FrameTask``: mink's own error and Jacobian, computed into the buffers.
 
@@ -139,10 +136,10 @@ class FrameRowWriter(RowWriter):
     :math:`W J`, formed as :math:`(-W J_{\log} A_{fw}) J_w`: one 6x6 by 6 x nv product,
     with :math:`J_{\log} A_{fw}` as :math:`J_{\log}`'s two column blocks times
     :math:`R^T`. The SE(3) logarithm, composition and :math:`J_{\log}` are mink's own
-    compiled functions, so the numbers are ``FrameTask.compute_qp_residual``'s to rounding;
-    without them (``MINK_DISABLE_NATIVE``, a mink without them) the task takes
-    :class:`ResidualRowWriter` instead. The target, costs, gain, damping and frame are read
-    from the task at every write.
+    compiled functions, or without them (``MINK_DISABLE_NATIVE``, a mink without them)
+    mink's public ``SE3`` (:func:`~qpretarget.solvers.mink_internals.lie_operations`), so
+    the numbers are ``FrameTask.compute_qp_residual``'s to rounding either way. The target,
+    costs, gain, damping and frame are read from the task at every write.
     """
 
     def __init__(self, task: mink.FrameTask, configuration: mink.Configuration,
@@ -150,18 +147,22 @@ class FrameRowWriter(RowWriter):
         self.tasks, self.task, self.configuration = [task], task, configuration
         self.rows = 6
         self._operations = operations
+        # mink's own lookup where it has one (it keeps the ids it resolved), chosen once.
+        self._frame_id = frame_id_lookup(configuration)
         self._jacobian = np.zeros((6, configuration.model.nv))
         self._left = np.zeros((6, 6))
         self._left_blocks = self._left.reshape(6, 2, 3)  # a view: its two column blocks
 
     def __getstate__(self) -> dict[str, Any]:
-        # A module cannot be pickled: a copy looks mink's operations up again, and makes
-        # its own view of its own buffer (a pickled view would be a separate array).
-        return dict(self.__dict__, _operations=None, _left_blocks=None)
+        # A module cannot be pickled: a copy looks mink's operations and its frame lookup
+        # up again, and makes its own view of its own buffer (a pickled view would be a
+        # separate array).
+        return dict(self.__dict__, _operations=None, _frame_id=None, _left_blocks=None)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._operations = _mink_lie_operations()
+        self._operations = lie_operations()
+        self._frame_id = frame_id_lookup(self.configuration)
         self._left_blocks = self._left.reshape(6, 2, 3)
 
     def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
@@ -172,8 +173,7 @@ class FrameRowWriter(RowWriter):
         operations, configuration = self._operations, self.configuration
         model, data = configuration.model, configuration.data
         frame_type = task.frame_type
-        # mink's own lookup, which keeps the ids it resolved.
-        frame_id = configuration._resolve_frame_id(task.frame_name, frame_type)
+        frame_id = self._frame_id(task.frame_name, frame_type)
         xmat = getattr(data, FRAME_TO_XMAT_ATTR[frame_type])[frame_id]
         frame = operations.xmat_xpos_to_wxyz_xyz(
             xmat, getattr(data, FRAME_TO_POS_ATTR[frame_type])[frame_id])
@@ -259,7 +259,7 @@ def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
     model = configuration.model
     writers: list[RowWriter] = []
     run: list[KeypointPositionTask] = []
-    operations = _mink_lie_operations()
+    operations = lie_operations()
 
     def close_run() -> None:
         if run:
@@ -276,10 +276,10 @@ def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
         close_run()
         if key is not None:
             run.append(task)
-        elif (type(task) is mink.PostureTask and task._v_ids is None
+        elif (type(task) is mink.PostureTask and not posture_leaves_dofs_out(task, model)
               and _hinges_and_slides_only(model)):
             writers.append(PostureRowWriter(task, configuration))
-        elif type(task) is mink.FrameTask and operations is not None:
+        elif type(task) is mink.FrameTask:
             writers.append(FrameRowWriter(task, configuration, operations))
         elif hasattr(task, "qp_rows_into") and isinstance(getattr(task, "k", None), int):
             writers.append(OwnRowsWriter(task, configuration))
@@ -322,7 +322,7 @@ class BoxBounds:
     def takes(limit: Any, model: mujoco.MjModel) -> bool:
         """Whether ``limit`` is one of the box-shaped limits, on a model it supports."""
         if type(limit) is mink.ConfigurationLimit:
-            return len(limit._ball_qposadr) == 0 and _hinges_and_slides_only(model)
+            return not limits_ball_joints(limit) and _hinges_and_slides_only(model)
         return type(limit) is mink.VelocityLimit or isinstance(limit, JointPositionBoxLimit)
 
     def compute(self, dt: float, velocity_dt: float | None = None
