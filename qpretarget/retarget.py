@@ -25,12 +25,14 @@ import numpy as np
 from .config import RetargeterConfig, keypoint_map_to_dict
 from .control import make_controller
 from .control.base import Controller
+from .control.qp_controller import QPController
 from .exceptions import BadReading, InvalidParameter, RunTooLarge
 from .filters import ArrayFilter, LinearQuaternionPoseFilter
 from .keypoints import NUM_KEYPOINTS, TIP_POINTS, as_float_array, check_sequence
 from .models import KeypointMap, RobotModel, load_model
 from .preprocess import Preprocessor
 from .results import RetargetResult
+from .targets import Targets
 
 #: The most memory [bytes] :meth:`Retargeter.run` may allocate for its logs and the
 #: resampled readings: 2 GiB, about 870,000 control steps of ``shadow_ur10`` (2.4 h at
@@ -80,6 +82,12 @@ class Retargeter:
             a bad reading, instead of skipping and counting it (default False).
         config: A :class:`~qpretarget.config.RetargeterConfig`, its dict or a JSON file's
             path (``settings["config"]`` of a results file rebuilds that run).
+        extra_tasks: mink tasks of yours for the controller to solve with its own (the QP
+            controllers; see :func:`~qpretarget.control.make_controller`): build them on
+            the robot's model (pass ``robot`` as a :class:`RobotModel` to have it first).
+            They are objects, not data: ``settings`` names their classes, and a run rebuilt
+            from ``config`` does not have them.
+        extra_limits: mink limits of yours, hard at every solve of the QP controllers.
         controller_params: Parameters of the controller, over those of the configuration
             (e.g. ``solver="osqp"``, ``iterations=3``).
 
@@ -93,6 +101,11 @@ class Retargeter:
         ((30,), 0.5)
         >>> Retargeter(config=retargeter.config.to_dict()).config == retargeter.config
         True
+        >>> import mink
+        >>> robot = load_model("shadow_ur10")
+        >>> wrist_speed = mink.VelocityLimit(robot.model, {"WRJ1": 0.5})
+        >>> Retargeter(robot, extra_limits=[wrist_speed]).controller.limits[-1] is wrist_speed
+        True
     """
 
     def __init__(self, robot: RobotModel | str | Path | None = None,
@@ -104,6 +117,7 @@ class Retargeter:
                  filter_params: dict[str, Any] | None = None, *,
                  config: RetargeterConfig | Mapping[str, Any] | str | Path | None = None,
                  hand: str | None = None, strict: bool | None = None,
+                 extra_tasks: Any = None, extra_limits: Any = None,
                  **controller_params: Any):
         base = RetargeterConfig.coerce(config, owner="Retargeter")
         changes: dict[str, Any] = {}
@@ -126,6 +140,11 @@ class Retargeter:
                 raise InvalidParameter(
                     f"Controller parameters ({', '.join(sorted(controller_params))}) apply to "
                     "a controller given by name; this one is built already.")
+            if extra_tasks is not None or extra_limits is not None:
+                raise InvalidParameter(
+                    "extra_tasks and extra_limits apply to a controller given by name; add "
+                    "them to this one's live lists (controller.add_task(task), "
+                    "controller.limits.append(limit)).", parameter="extra_tasks")
             changes["controller"] = instance.name
             changes["controller_config"] = instance.config
         elif controller is not None:
@@ -141,8 +160,9 @@ class Retargeter:
         self.config: RetargeterConfig = base.updated(controller_params, **changes)
         config = self.config
         self.robot = robot_model or load_model(config.model, config.keypoint_map)
-        self.controller = instance or make_controller(config.controller, self.robot,
-                                                      config.controller_config)
+        self.controller = instance or make_controller(
+            config.controller, self.robot, config.controller_config, extra_tasks=extra_tasks,
+            extra_limits=extra_limits)
         # A configuration meant for one loop rate (CLIKConfig.control_rate, 20 Hz in the
         # paper preset) steps at it; otherwise the Retargeter's own rate counts.
         own_rate = getattr(config.controller_config, "control_rate", None)
@@ -162,7 +182,7 @@ class Retargeter:
         self._data = mujoco.MjData(self.robot.model)
         self.q = self.robot.initial_q()
         self.controller.reset(self.q)
-        self.targets = None
+        self.targets: Targets | None = None
         self.settings: dict[str, Any] = {
             "model": self.robot.name, "controller": self.controller.name,
             "alpha": config.alpha, "pose_alpha": self.preprocessor.pose_alpha,
@@ -175,6 +195,14 @@ class Retargeter:
                                   if isinstance(v, (int, float, str, bool))},
             "config": _config_data(config),
         }
+        controller = self.controller
+        if isinstance(controller, QPController) and (extra_tasks is not None
+                                                     or extra_limits is not None):
+            # Objects, not data: their classes say what the run had beside its config.
+            self.settings["extra_tasks"] = [type(task).__name__
+                                            for task in controller.user_tasks()]
+            self.settings["extra_limits"] = [type(limit).__name__
+                                             for limit in controller.user_limits()]
 
     def reset(self, q: np.ndarray | None = None) -> None:
         """Return to ``q`` (default: the initial configuration) and forget all state."""

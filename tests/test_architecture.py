@@ -153,3 +153,22 @@ def test_every_exception_and_warning_is_used():
               if not re.search(rf"\b{name}\b", others)
               and not re.search(rf"^class \w+\([^)]*\b{name}\b", within, re.M)]
     assert not unused, f"defined in exceptions.py but used nowhere: {', '.join(unused)}"
+
+
+def test_the_controllers_and_the_settings_do_not_import_the_retargeters_configuration():
+    """No import cycle: ``qpretarget.config`` (the Retargeter's configuration, which
+    re-exports the controllers' own) imports the controllers; the controllers, their
+    settings and everything below them never import it back."""
+    below = [path for path in core_modules()
+             if path.relative_to(PACKAGE_DIR).parts[0] in
+             ("control", "solvers", "tasks", "limits", "settings.py", "models.py",
+              "keypoints.py", "targets.py", "exceptions.py")]
+    assert len(below) > 20
+    offending = []
+    for path in below:
+        name = module_name(path)
+        for line, target in imported_modules(path.read_text(encoding="utf-8"), name,
+                                             path.name == "__init__.py"):
+            if target == "qpretarget.config" or target.startswith("qpretarget.config."):
+                offending.append(f"{path.relative_to(REPO_ROOT)}:{line}")
+    assert offending == []

@@ -185,21 +185,50 @@ def test_configurations_are_frozen_and_replace_checks_again() -> None:
 @pytest.mark.parametrize("cls, config_class", [(QPController, QPConfig),
                                                (HierarchicalQP, HierarchyConfig),
                                                (CLIKController, CLIKConfig)])
-def test_the_constructors_defaults_are_the_configurations(cls, config_class) -> None:
-    defaults = {}
-    for klass in reversed(cls.__mro__):
+def test_a_setting_is_written_once_in_its_configuration(cls, config_class) -> None:
+    """No constructor repeats a setting as a parameter: they take the configuration and
+    overrides, and each setting reads back from the configuration as an attribute."""
+    for klass in cls.__mro__:
         if "__init__" in vars(klass) and klass.__module__.startswith("qpretarget"):
-            defaults.update({name: p.default for name, p in
-                             inspect.signature(klass.__init__).parameters.items()
-                             if p.default is not inspect.Parameter.empty})
-    config = config_class()
-    for name in config_class.keys():
-        expected = getattr(config, name)
-        # solver_options: None in the signature, {} in the configuration.
-        assert defaults[name] == expected or (name == "solver_options"
-                                              and defaults[name] is None), name
-    assert set(defaults) == set(config_class.keys())
+            parameters = inspect.signature(klass.__init__).parameters
+            assert not set(parameters) & set(config_class.keys()), klass
+    assert cls.config_class is config_class
+    for item in dataclasses.fields(config_class):
+        assert "check" in item.metadata, item.name  # its check beside its default
     assert CLIKConfig().limit_eps == DEFAULT_LIMIT_EPS
+
+
+@pytest.mark.parametrize("name", ["qp-weighted", "qp-hierarchy", "mink-ik", "clik-single"])
+def test_each_setting_is_an_attribute_reading_the_configuration(name, load_robot) -> None:
+    robot = load_robot("shadow_hand")
+    config_class = CONTROLLERS[name].config_class
+    config = config_class.build(None, {"iterations": 2} if "iterations" in config_class.keys()
+                                else {"gain": 3.0})
+    controller = make_controller(name, robot, config)
+    for field_name in config_class.keys():
+        if field_name in ("max_velocity", "point_frame"):
+            continue  # the speed limit's per-dof bound; the frame as resolved
+        assert getattr(controller, field_name) == getattr(controller.config, field_name)
+    with pytest.raises(InvalidParameter, match="does not take colour; it takes: "):
+        make_controller(name, robot, colour="red")
+
+
+def test_a_live_setting_is_checked_and_a_fixed_one_refused(load_robot) -> None:
+    robot = load_robot("shadow_hand")
+    clik = make_controller("clik-prioritized", robot)
+    clik.gain = 4.0
+    assert clik.config.gain == 4.0 == clik.gain
+    with pytest.raises(InvalidParameter, match="gain must be > 0"):
+        clik.gain = float("nan")
+    assert clik.gain == 4.0
+    with pytest.raises(InvalidParameter, match="fixed once it is built"):
+        clik.prioritization = "as-coded"
+    qp = make_controller("qp-weighted", robot)
+    qp.iterations = 3
+    assert qp.config.iterations == 3
+    with pytest.raises(InvalidParameter, match="fixed once it is built") as error:
+        qp.solver = "osqp"
+    assert error.value.parameter == "solver"
 
 
 def test_every_registered_controller_has_a_configuration(load_robot) -> None:

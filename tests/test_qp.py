@@ -258,7 +258,8 @@ def test_the_controllers_build_their_solver_once_on_their_own_objects(load_robot
     weighted = WeightedQP(robot, solver=exact_reference(), coupling="hard", max_velocity=3.0)
     built = weighted.solver_for(True)
     assert weighted.solver_for(True) is built and weighted.solver_for(False) is not built
-    assert built.tasks == weighted.tasks(True) and built.constraints == [weighted.coupling_task]
+    assert built.tasks == weighted.active_tasks(True)
+    assert built.constraints == [weighted.coupling_task]
     assert built.limits == weighted.limits
     assert all(any(task is mine for mine in built.tasks) for task in weighted.point_tasks)
     hierarchy = HierarchicalQP(robot, solver=exact_reference())

@@ -70,12 +70,12 @@ def test_readme_mink_user_example_runs_and_matches_mink():
     hierarchy's differs from it (the posture no longer trades against the tip)."""
     import mink
 
-    blocks = readme_blocks("python")
-    assert len(blocks) >= 2, "the README lost its mink-user example"
+    blocks = [block for block in readme_blocks("python") if "solve_hierarchy" in block]
+    assert blocks, "the README lost its mink-user example"
     namespace: dict = {}
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        exec(compile(blocks[1], "README.md", "exec"), namespace)
+        exec(compile(blocks[0], "README.md", "exec"), namespace)
     reference = mink.solve_ik(namespace["configuration"],
                               [namespace["tip"], namespace["posture"]], 0.01, "daqp")
     velocity = namespace["velocity"]
@@ -83,3 +83,18 @@ def test_readme_mink_user_example_runs_and_matches_mink():
     difference = float(printed.getvalue())
     assert difference == float(f"{np.abs(velocity - namespace['levels']).max():.1e}")
     assert difference > 0.0
+
+
+def test_readme_extension_example_adds_its_task_and_limits_to_the_controller():
+    """The block of your own tasks and limits: they reach the controller's live lists, at
+    the level it names, and a step runs with them."""
+    blocks = [block for block in readme_blocks("python") if "extra_tasks" in block]
+    assert blocks, "the README lost its example of extra tasks"
+    namespace: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    controller = namespace["retargeter"].controller
+    assert controller.user_tasks() == [namespace["wrist"]]
+    assert controller.levels[namespace["wrist"]] == 1
+    assert namespace["speed"] in controller.limits and len(controller.user_limits()) == 2
+    q = namespace["retargeter"].step()
+    assert np.all(np.isfinite(q))

@@ -37,12 +37,13 @@ import numpy as np
 from ..control import Controller, QPController, make_controller
 from ..keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
 from ..models import RobotModel, load_model
-from ..solvers import installed_solvers, solve_ik
+from ..solvers import SolverNames, installed_solvers, solve_ik
 from ..solvers.active_set import SOLVED_ON_KEPT_ACTIVE_SET
 from ..targets import Targets
 
-#: QP solvers the benchmark knows how to compare (others of qpsolvers work too).
-BENCH_SOLVERS = ("daqp", "osqp", "proxqp", "quadprog")
+#: QP solvers the benchmark compares: every registered back-end, ours and a user's (a live
+#: view of the registry; others of qpsolvers work too).
+BENCH_SOLVERS = SolverNames()
 #: Untimed steps at the start of each block of steps of one controller (they measure the
 #: switch from the other controllers: cold caches).
 BLOCK_COLD_STEPS = 2
@@ -293,9 +294,10 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
     return rows
 
 
-#: Active-set solvers: their solution is the QP's minimiser to rounding, so mink's QP
-#: solved by one of them is the reference for the iterative solvers too.
-EXACT_SOLVERS = ("daqp", "quadprog")
+#: Solvers whose back-end declares itself exact (active-set or direct): their solution is
+#: the QP's minimiser to rounding, so mink's QP solved by one of them is the reference for
+#: the iterative solvers too (a live view of the registry).
+EXACT_SOLVERS = SolverNames(exact=True)
 
 
 def _solution_difference(controller: QPController, q: np.ndarray, targets: Targets,
@@ -314,8 +316,11 @@ def _solution_difference(controller: QPController, q: np.ndarray, targets: Targe
     solver = controller.solver_for(targets.has_palm_pose)
     result = solver.compute_step(dt)
     ours = result.x if result.found else np.full(controller.robot.model.nv, np.nan)
-    exact = [name for name in EXACT_SOLVERS if name in installed_solvers()]
-    name = controller.solver if controller.solver in EXACT_SOLVERS or not exact else exact[0]
+    import qpsolvers
+
+    # mink solves through qpsolvers: the reference is an exact solver qpsolvers knows.
+    exact = [name for name in EXACT_SOLVERS if name in qpsolvers.available_solvers]
+    name = controller.solver if controller.solver in exact or not exact else exact[0]
     tasks, limits, constraints = controller.mink_problem(targets)
     reference = mink.solve_ik(controller.configuration, tasks, dt, name,
                               damping=controller.damping, limits=limits,

@@ -109,10 +109,12 @@ def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> Non
     parser.add_argument("--iterations", type=_positive_int, default=None,
                         help="QP iterations per control step, qp-* and mink-ik (default: "
                         f"{QPConfig.iterations})")
-    parser.add_argument("--coupling", choices=["hard", "soft"], default=None,
+    # The choices are the configurations' own (each setting's values are written once).
+    parser.add_argument("--coupling", default=None,
+                        choices=[c for c in QPConfig.choices("coupling") or () if c],
                         help="J1/J2 coupling from the model's fixed tendons, qp-* "
                         "controllers (default: none)")
-    parser.add_argument("--point-frame", choices=["hand", "world"], default=None,
+    parser.add_argument("--point-frame", choices=QPConfig.choices("point_frame"), default=None,
                         help="qp-* and mink-ik: anchor the finger targets at the palm as it "
                         "is (hand) or, on a hand without an arm, at the palm's home pose, so "
                         f"the wrist helps the fingertips (world) (default: {QPConfig.point_frame})")
@@ -126,7 +128,7 @@ def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> Non
     parser.add_argument("--beta", type=float, default=None,
                         help="1-euro speed coefficient [Hz s/m] (default: one_euro_params's, "
                         "or the --config file's 1-euro settings)")
-    parser.add_argument("--hand", choices=["right", "left", "auto"], default=None,
+    parser.add_argument("--hand", choices=RetargeterConfig.choices("hand"), default=None,
                         help="the human hand the input shows: right (a mirror-image reading "
                         "is skipped as wrong_hand), left (every reading mirrored) or auto "
                         f"(judged per reading) (default: {RetargeterConfig.hand})")
@@ -153,6 +155,10 @@ def _read_config(path: str):
                 "object with no data form, such as a filter object).")
         hpe_rate = data.get("hpe_rate")
         data = data["config"]
+    if not isinstance(data, dict):
+        raise InvalidInputFile(
+            f"--config {path} holds {type(data).__name__}, not a JSON object of settings; give "
+            "a RetargeterConfig's JSON, or an OUT.npz's settings.")
     try:
         return RetargeterConfig.from_dict(data), hpe_rate
     except QPRetargetError as error:

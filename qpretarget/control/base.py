@@ -11,16 +11,21 @@ from __future__ import annotations
 import abc
 import inspect
 import math
-from dataclasses import asdict, dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, fields
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from ..config import Config
 from ..exceptions import InvalidParameter, UnknownController
 from ..keypoints import TIP_AND_DIP_POINTS
 from ..models import RobotModel
+from ..settings import Config
 from ..targets import Targets
+
+__all__ = ["CLAMP_COUNT_TOLERANCE", "CONTROLLERS", "Controller", "ControllerStats", "Setting",
+           "controller_config_class", "controller_parameters", "make_controller",
+           "register_controller"]
 
 #: Registered controllers by name. The CLIK baseline registers ``clik-single``,
 #: ``clik-augmented`` and ``clik-prioritized``; the QP controllers ``qp-weighted`` and
@@ -74,6 +79,48 @@ class ControllerStats:
         return asdict(self)
 
 
+class Setting:
+    """A controller's attribute that is a setting of its configuration (``controller.gain``
+    reads ``controller.config.gain``), so that a setting has one home.
+
+    Assigning it is allowed for the settings the controller reads at every step (its
+    class's :attr:`~Controller.live_settings`): the value is checked as the configuration
+    checks it and the configuration is replaced. Any other setting shapes what the
+    controller builds (its tasks, solvers, limits) and is refused with what to do instead.
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> controller = make_controller("clik-single", load_model("shadow_hand"))
+        >>> controller.gain = 5.0
+        >>> controller.config.gain
+        5.0
+        >>> controller.gain = float("nan")
+        Traceback (most recent call last):
+        ...
+        qpretarget.exceptions.InvalidParameter: gain must be > 0 [1/s], got nan.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, controller: Any, owner: type | None = None) -> Any:
+        if controller is None:
+            return self
+        return getattr(controller.config, self.name)
+
+    def __set__(self, controller: Any, value: Any) -> None:
+        if self.name not in type(controller).live_settings:
+            raise InvalidParameter(
+                f"{controller.name}'s {self.name} shapes what the controller builds, so it "
+                f"is fixed once it is built; make a new one (make_controller(..., "
+                f"{self.name}=...), or CLI --config with \"controller_config\": "
+                f"{{\"{self.name}\": ...}}).", parameter=self.name)
+        controller.config = controller.config.replace(**{self.name: value})
+
+
 class Controller(abc.ABC):
     """A control law that moves the robot toward the current targets, one step at a time.
 
@@ -82,16 +129,24 @@ class Controller(abc.ABC):
     ``[robot.lower, robot.upper]``. Subclasses set :attr:`name`, implement :meth:`step`
     and register with :func:`register_controller`.
 
-    A controller whose parameters are data declares their :class:`~qpretarget.config.Config`
-    subclass as :attr:`config_class`, builds :attr:`config` from its keyword arguments and
-    takes its values from it: the checks live in the configuration, once.
+    A controller whose parameters are data declares their
+    :class:`~qpretarget.settings.Config` subclass as :attr:`config_class`; it is built as
+    ``Controller(robot, config, **settings)`` (a configuration, its dict or JSON file, or
+    None for the defaults, then single settings that override it, checked against the
+    configuration's fields) and reads its values from :attr:`config`. Each setting is an
+    attribute too (:class:`Setting`): the defaults, checks and documentation of a setting
+    are written once, in the configuration class.
+
+    Controllers that solve a QP take the user's own mink tasks and limits
+    (``extra_tasks=``, ``extra_limits=``; :attr:`takes_extra_tasks`); the others refuse
+    them, saying which controllers take them.
 
     Attributes:
         name: The registry name, e.g. ``"clik-prioritized"``.
         robot: The robot model the controller drives.
         stats: Counters of what happened since construction (:class:`ControllerStats`).
-        config: The configuration it was built with (None for a controller without a
-            :attr:`config_class`). Tasks edited afterwards are not written back into it.
+        config: Its configuration (None for a controller without a :attr:`config_class`).
+            Tasks edited afterwards are not written back into it.
 
     Example:
         >>> from qpretarget.models import load_model
@@ -103,13 +158,37 @@ class Controller(abc.ABC):
     name: ClassVar[str] = ""
     #: The configuration class of the parameters (None: the constructor's own arguments).
     config_class: ClassVar[type[Config] | None] = None
-    config: Config | None = None
+    #: The settings that may be assigned after construction (see :class:`Setting`).
+    live_settings: ClassVar[frozenset[str]] = frozenset()
+    #: Whether the controller takes ``extra_tasks`` and ``extra_limits``.
+    takes_extra_tasks: ClassVar[bool] = False
+    config: Any = None
 
-    def __init__(self, robot: RobotModel, **params: Any):
-        if params:
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # Each setting readable as an attribute, unless the class defines that name itself.
+        if cls.config_class is not None:
+            for item in fields(cls.config_class):
+                if not hasattr(cls, item.name):
+                    setattr(cls, item.name, Setting(item.name))
+
+    def __init__(self, robot: RobotModel, config: Config | Mapping[str, Any] | str | None = None,
+                 *, extra_tasks: Any = None, extra_limits: Iterable[Any] | None = None,
+                 **settings: Any):
+        owner = f"Controller {self.name!r}" if self.name else type(self).__name__
+        if (extra_tasks is not None or extra_limits is not None) and not self.takes_extra_tasks:
+            takers = sorted(name for name, cls in CONTROLLERS.items() if cls.takes_extra_tasks)
             raise InvalidParameter(
-                f"{type(self).__name__} got unknown parameters {sorted(params)}; see its "
-                "docstring for the accepted ones.")
+                f"{owner} takes no extra tasks or limits: it solves its own fixed task "
+                f"stacks. The controllers that take mink tasks and limits of yours are "
+                f"{', '.join(takers)}.", parameter="extra_tasks")
+        if self.config_class is None:
+            if config is not None or settings:
+                raise InvalidParameter(
+                    f"{owner} got parameters {sorted(settings) or ['config']} it does not "
+                    "take; see its docstring for the accepted ones.")
+        else:
+            self.config = self.config_class.build(config, settings, owner=owner)
         self.robot = robot
         self.stats = ControllerStats()
 
@@ -129,8 +208,7 @@ class Controller(abc.ABC):
             raise InvalidParameter(
                 f"{cls.__name__} has no config_class; pass its parameters as keyword "
                 "arguments.")
-        config = cls.config_class.coerce(config, owner=f"Controller {cls.name!r}")
-        return cls(robot, **config.to_kwargs())
+        return cls(robot, config)
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
@@ -291,10 +369,28 @@ def controller_parameters(name: str) -> tuple[str, ...] | None:
     signature = inspect.signature(cls.__init__)
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signature.parameters.values()):
         return None
-    return tuple(p for p in signature.parameters if p not in ("self", "robot"))
+    return tuple(p for p in signature.parameters
+                 if p not in ("self", "robot", "config", "extra_tasks", "extra_limits"))
 
 
-def make_controller(name: str, robot: RobotModel, config: Config | dict[str, Any] | None = None,
+def controller_config_class(name: str) -> type[Config] | None:
+    """The configuration class of a registered controller, or None if it has none.
+
+    Raises:
+        UnknownController: For a name that is not registered.
+
+    Example:
+        >>> controller_config_class("qp-hierarchy").__name__
+        'HierarchyConfig'
+    """
+    if name not in CONTROLLERS:
+        raise UnknownController(name, CONTROLLERS)
+    return CONTROLLERS[name].config_class
+
+
+def make_controller(name: str, robot: RobotModel,
+                    config: Config | Mapping[str, Any] | str | None = None, *,
+                    extra_tasks: Any = None, extra_limits: Iterable[Any] | None = None,
                     **params: Any) -> Controller:
     """Build a registered controller by name, from its configuration and/or keywords.
 
@@ -306,14 +402,20 @@ def make_controller(name: str, robot: RobotModel, config: Config | dict[str, Any
             :class:`~qpretarget.config.HierarchyConfig`,
             :class:`~qpretarget.config.CLIKConfig`), its dict, a JSON file's path, or None
             for the defaults.
-        **params: Parameters that override ``config``'s (see the controller's docstring).
+        extra_tasks: Your own mink tasks, for the QP controllers (see
+            :class:`~qpretarget.control.qp_controller.QPController`): a list of tasks, for
+            ``qp-hierarchy`` also ``(level, task)`` pairs or a mapping level -> tasks.
+        extra_limits: Your own mink limits, for the QP controllers.
+        **params: Settings that override ``config``'s (the fields of its configuration).
 
     Raises:
         UnknownController: For a name that is not registered (the message lists them).
         InvalidParameter: For a parameter the controller does not take (the message lists
-            those it takes) or out of range.
+            those it takes) or out of range, or extra tasks for a controller that takes
+            none.
 
     Example:
+        >>> import mink
         >>> from qpretarget.config import QPConfig
         >>> from qpretarget.models import load_model
         >>> robot = load_model("shadow_hand")
@@ -323,22 +425,27 @@ def make_controller(name: str, robot: RobotModel, config: Config | dict[str, Any
         ...                              solver="quadprog")
         >>> controller.config.solver, controller.config.iterations
         ('quadprog', 3)
+        >>> speed = mink.VelocityLimit(robot.model, {"WRJ1": 0.1})
+        >>> make_controller("qp-weighted", robot, extra_limits=[speed]).limits[-1] is speed
+        True
     """
     if name not in CONTROLLERS:
         raise UnknownController(name, CONTROLLERS)
     cls = CONTROLLERS[name]
-    owner = f"Controller {name!r}"
+    extras: dict[str, Any] = {}
+    if extra_tasks is not None:
+        extras["extra_tasks"] = extra_tasks
+    if extra_limits is not None:
+        extras["extra_limits"] = extra_limits
     if cls.config_class is not None:
-        config = cls.config_class.coerce(config, owner=owner)
-        cls.config_class.refuse_unknown(params, owner)
-        return cls(robot, **dict(config.to_kwargs(), **params))
+        return cls(robot, config, **extras, **params)
+    owner = f"Controller {name!r}"
     if config is not None:
         raise InvalidParameter(f"{owner} has no configuration class; pass its parameters as "
                                "keyword arguments.")
     accepted = controller_parameters(name)
-    unknown = sorted(set(params) - set(accepted)) if accepted is not None else []
-    if unknown:
+    if accepted is not None and set(params) - set(accepted):
         raise InvalidParameter(
-            f"{owner} does not take {', '.join(unknown)}; it takes: "
-            f"{', '.join(accepted) or 'no parameters'}.")
-    return cls(robot, **params)
+            f"{owner} does not take {', '.join(sorted(set(params) - set(accepted)))}; it "
+            f"takes: {', '.join(accepted) or 'no parameters'}.")
+    return cls(robot, **extras, **params)

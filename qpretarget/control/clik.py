@@ -22,14 +22,16 @@ Example:
 
 from __future__ import annotations
 
-from typing import ClassVar, Literal
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import mink
 import numpy as np
 
-from ..config import CLIKConfig
 from ..keypoints import FINGERS, TIP_AND_DIP_POINTS, TIP_POINTS
 from ..models import RobotModel
+from ..settings import Choice, Config, Flag, Number, setting
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask
 from ..tasks.keypoint_position_task import KeypointPositionTask, KeypointRowWriter
@@ -42,7 +44,131 @@ from .pseudo_inverse import (
     prioritized_solution,
 )
 
+__all__ = ["CLIK_PRESETS", "DAMPING_MODES", "POSE_BLENDS", "PRIORITIZATIONS", "WEIGHTING_RULES",
+           "AugmentedTaskCLIK", "CLIKConfig", "CLIKController", "PrioritizedTaskCLIK",
+           "SingleTaskCLIK"]
+
 Task = tuple[np.ndarray, np.ndarray]
+
+#: Accepted values of the CLIK baseline's variants (see :class:`CLIKConfig`).
+PRIORITIZATIONS = ("textbook", "as-coded")
+WEIGHTING_RULES = ("gradient-growth", "toward-middle")
+DAMPING_MODES = ("constant", "adaptive")
+POSE_BLENDS = ("slerp", "linear")
+
+
+@dataclass(frozen=True)
+class CLIKConfig(Config):
+    """Every parameter of the paper's CLIK baseline (``clik-single``, ``clik-augmented``,
+    ``clik-prioritized``), with its default.
+
+    :class:`CLIKController` is built from it, and each setting is also an attribute of
+    the controller; those it reads at every step may be assigned on a built controller
+    (``controller.gain = 5.0``, checked as here). The reasons for each default are in
+    :class:`SingleTaskCLIK`.
+
+    Attributes:
+        gain: Finger task gain :math:`K` > 0 [1/s]. 20 gives :math:`K \\Delta t = 0.2` at
+            100 Hz (the error falls by a fifth per step, no overshoot); clipped to
+            :math:`1/\\Delta t` at slow rates.
+        damping: Damping :math:`\\lambda` of the finger tasks, >= 0 [m/rad]. 0.01 m/rad
+            keeps joint speeds below :math:`|v| / (2\\lambda)` at singular (straight)
+            fingers while barely touching a bent finger, whose tip Jacobian has singular
+            values of 0.01-0.1 m/rad (a straight finger's smallest is about 1e-3 m/rad, or
+            0).
+        palm_gain: Palm pose task gain > 0 [1/s].
+        palm_damping: Damping of the palm task, >= 0 [m/rad, rad/rad]; the arm's Jacobian
+            entries are of order 0.1-1, so 0.05 only acts near arm singularities.
+        joint_limit_weighting: Apply the eq. 16 joint-limit weights.
+        first_weighting: ``"growing"`` (the paper) or ``"unit"``: the weights of the first
+            step after a reset.
+        limit_eps: Distance to a limit, as a fraction of the range, below which the
+            joint-limit gradient is clipped, in (0, 0.5) [-] (the default is
+            :data:`~qpretarget.control.pseudo_inverse.DEFAULT_LIMIT_EPS`).
+        prioritization: ``"textbook"`` (Algorithm 1 corrected, ``paper-notes.md`` item 4)
+            or ``"as-coded"`` (each task's own pseudo-inverse under the accumulated
+            projector, as the authors' code: item 14). Only ``clik-prioritized`` has two
+            levels; for one task both are the same.
+        weighting_rule: When eq. 16 weighs a joint: ``"gradient-growth"`` (when
+            :math:`|\\partial H/\\partial q|` grew, item 3) or ``"toward-middle"`` (unless
+            it moves toward the middle of its range, as the authors' code: item 15).
+        feed_forward: Add :math:`\\dot x_d` of eq. 14, the difference of the last two
+            readings' targets over the time between them, held until the next reading
+            (item 13); False: :math:`\\dot x_d = 0`.
+        damping_mode: ``"constant"`` (:math:`\\lambda` = ``damping``) or ``"adaptive"``
+            (``damping`` is :math:`\\lambda_{max}`, reached as the task's smallest singular
+            value falls below ``damping_threshold``: the authors' later branch, item 12).
+        damping_threshold: :math:`\\varepsilon` of the adaptive damping, > 0 [m/rad].
+        control_rate: The rate the baseline's loop runs at [Hz]; a
+            :class:`~qpretarget.retarget.Retargeter` built with this configuration steps
+            at it in place of its own ``control_rate``. None: the Retargeter's.
+        pose_blend: How the palm pose's rotation is low-pass filtered by a Retargeter
+            with this configuration: ``"slerp"`` (the geodesic,
+            :class:`~qpretarget.filters.PoseLowPassFilter`) or ``"linear"`` (the
+            quaternions blended linearly and normalised, as the authors' code: item 16).
+
+    :meth:`paper` is the preset with the authors' settings.
+
+    Example:
+        >>> CLIKConfig(gain=10.0).replace(damping=0.02).to_dict()["damping"]
+        0.02
+        >>> CLIKConfig.from_json(CLIKConfig.paper().to_json()) == CLIKConfig.paper()
+        True
+    """
+
+    gain: float = setting(20.0, Number(0.0, low_open=True, unit="1/s"))
+    damping: float = setting(0.01, Number(0.0, unit="m/rad"))
+    palm_gain: float = setting(10.0, Number(0.0, low_open=True, unit="1/s"))
+    palm_damping: float = setting(0.05, Number(0.0, unit="m/rad"))
+    joint_limit_weighting: bool = setting(True, Flag())
+    first_weighting: str = setting("growing", Choice(("growing", "unit"),
+                                                       "growing is the paper's"))
+    limit_eps: float = setting(1e-6, Number(0.0, 0.5, low_open=True, high_open=True,
+                                              hint="a fraction of the joint's range"))
+    prioritization: str = setting("textbook", Choice(PRIORITIZATIONS, "as-coded is the "
+                                                       "authors' code"))
+    weighting_rule: str = setting("gradient-growth", Choice(WEIGHTING_RULES, "toward-middle "
+                                                              "is the authors' code"))
+    feed_forward: bool = setting(False, Flag())
+    damping_mode: str = setting("constant", Choice(DAMPING_MODES, "adaptive is the "
+                                                     "authors' later branch"))
+    damping_threshold: float = setting(1e-3, Number(0.0, low_open=True, unit="m/rad"))
+    control_rate: float | None = setting(None, Number(0.0, low_open=True, unit="Hz",
+                                                        optional=True,
+                                                        hint="null: the Retargeter's"))
+    pose_blend: str = setting("slerp", Choice(POSE_BLENDS, "linear is the authors' code"))
+
+    @classmethod
+    def paper(cls) -> CLIKConfig:
+        """The preset of the authors' released code (``paper-notes.md`` items 11-16).
+
+        Control at 20 Hz (item 11); gain K = 2 (item 12); the constant damping
+        :math:`W_2 = 10^{-5} I` of their code, which is :math:`\\lambda = \\sqrt{10^{-5}}`
+        = 3.16e-3 m/rad here (:math:`W_2 = \\lambda^2 I`, item 12); the feed-forward
+        velocity (item 13); as-coded prioritization (item 14); the toward-middle
+        joint-limit weighting, every joint weighted at the first step as their zero
+        initial velocity does (item 15); the linear quaternion blend of the palm pose
+        (item 16). The palm task keeps our gain and damping (their arm followed the palm
+        by the simulator's own IK), and alpha is the Retargeter's (theirs: 0.2).
+        ``qpretarget retarget --preset paper`` runs it, and so does
+        ``Retargeter(config=RetargeterConfig(controller="clik-prioritized",
+        controller_config=CLIKConfig.paper()))``.
+
+        Example:
+            >>> preset = CLIKConfig.paper()
+            >>> preset.gain, preset.control_rate, preset.prioritization, preset.pose_blend
+            (2.0, 20.0, 'as-coded', 'linear')
+            >>> round(preset.damping ** 2, 12)
+            1e-05
+        """
+        return cls(gain=2.0, damping=math.sqrt(1e-5), prioritization="as-coded",
+                   weighting_rule="toward-middle", first_weighting="growing",
+                   feed_forward=True, damping_mode="constant", control_rate=20.0,
+                   pose_blend="linear")
+
+
+#: The presets of the CLIK baseline by name (``--preset``): each a CLIKConfig factory.
+CLIK_PRESETS = {"paper": CLIKConfig.paper}
 
 
 class CLIKController(Controller):
@@ -77,7 +203,7 @@ class CLIKController(Controller):
 
     The variants of the authors' released code (``paper-notes.md`` items 12-15) are options:
     ``prioritization``, ``weighting_rule``, ``feed_forward`` and ``damping_mode`` (see
-    :class:`SingleTaskCLIK`); :meth:`~qpretarget.config.CLIKConfig.paper` sets them all.
+    :class:`CLIKConfig`); :meth:`CLIKConfig.paper` sets them all.
 
     The effective gain is :math:`\min(K, 1/\Delta t)`: in discrete time the error shrinks
     by about :math:`1 - K \Delta t` per step, which overshoots for :math:`K \Delta t > 1`
@@ -97,38 +223,13 @@ class CLIKController(Controller):
     config_class: ClassVar[type[CLIKConfig]] = CLIKConfig
     config: CLIKConfig
 
-    def __init__(self, robot: RobotModel, *, gain: float = CLIKConfig.gain,
-                 damping: float = CLIKConfig.damping, palm_gain: float = CLIKConfig.palm_gain,
-                 palm_damping: float = CLIKConfig.palm_damping,
-                 joint_limit_weighting: bool = CLIKConfig.joint_limit_weighting,
-                 first_weighting: Literal["growing", "unit"] = CLIKConfig.first_weighting,
-                 limit_eps: float = CLIKConfig.limit_eps,
-                 prioritization: Literal["textbook", "as-coded"] = CLIKConfig.prioritization,
-                 weighting_rule: Literal["gradient-growth", "toward-middle"] =
-                 CLIKConfig.weighting_rule,
-                 feed_forward: bool = CLIKConfig.feed_forward,
-                 damping_mode: Literal["constant", "adaptive"] = CLIKConfig.damping_mode,
-                 damping_threshold: float = CLIKConfig.damping_threshold,
-                 control_rate: float | None = CLIKConfig.control_rate,
-                 pose_blend: Literal["slerp", "linear"] = CLIKConfig.pose_blend):
-        super().__init__(robot)
-        # Every value is checked once, by the configuration.
-        self.config = config = self.config_class.create(
-            f"Controller {self.name!r}", gain=gain, damping=damping, palm_gain=palm_gain,
-            palm_damping=palm_damping, joint_limit_weighting=joint_limit_weighting,
-            first_weighting=first_weighting, limit_eps=limit_eps,
-            prioritization=prioritization, weighting_rule=weighting_rule,
-            feed_forward=feed_forward, damping_mode=damping_mode,
-            damping_threshold=damping_threshold, control_rate=control_rate,
-            pose_blend=pose_blend)
-        self.gain = config.gain
-        self.damping = config.damping
-        self.palm_gain = config.palm_gain
-        self.palm_damping = config.palm_damping
-        self.joint_limit_weighting = config.joint_limit_weighting
-        self.feed_forward = config.feed_forward
-        self.adaptive_damping = config.damping_mode == "adaptive"
-        self.damping_threshold = config.damping_threshold
+    live_settings: ClassVar[frozenset[str]] = frozenset({
+        "gain", "damping", "palm_gain", "palm_damping", "joint_limit_weighting",
+        "feed_forward", "damping_mode", "damping_threshold"})
+
+    def __init__(self, robot: RobotModel, config: Any = None, **settings: Any):
+        super().__init__(robot, config, **settings)
+        config = self.config
         self._solve = (as_coded_prioritized_solution if config.prioritization == "as-coded"
                        else prioritized_solution)
         self._toward_middle = config.weighting_rule == "toward-middle"
@@ -144,7 +245,7 @@ class CLIKController(Controller):
         self.tip_tasks = [FingertipTask(robot, finger) for finger in FINGERS]
         self.dip_tasks = ([DipTask(robot, finger) for finger in FINGERS] if self.uses_dip
                           else [])
-        self.point_tasks: list[KeypointPositionTask] = self.tip_tasks + self.dip_tasks
+        self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         #: The palm pose task of the arm.
         self.palm_task = PalmPoseTask(robot)
         self._points = KeypointRowWriter(self.point_tasks, self.configuration)
@@ -164,6 +265,11 @@ class CLIKController(Controller):
         self._reading_points = np.zeros((len(self.point_tasks), 3))
         self._reading: Targets | None = None
         self._since_reading = 0.0
+
+    @property
+    def adaptive_damping(self) -> bool:
+        """Whether the finger tasks' damping adapts (``damping_mode="adaptive"``)."""
+        return self.config.damping_mode == "adaptive"
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
@@ -220,26 +326,28 @@ class CLIKController(Controller):
         q = self.check_step_inputs(q, dt)
         self.stats.steps += 1
         points = targets.hand_points
-        palm = targets.has_palm_pose
+        position, rotation = targets.palm_position, targets.palm_rotation
+        palm = position is not None and rotation is not None
         tracked = np.take(points, self._tracked, axis=0, out=self._target_rows)
-        if not np.all(np.isfinite(tracked)) or (palm and not (
-                np.all(np.isfinite(targets.palm_position))
-                and np.all(np.isfinite(targets.palm_rotation)))):
+        if not np.all(np.isfinite(tracked)) or (
+                position is not None and rotation is not None
+                and not (np.all(np.isfinite(position)) and np.all(np.isfinite(rotation)))):
             self.stats.skipped_steps += 1
             return self.clamp(q, out=np.empty_like(q))
-        gain = min(self.gain, 1.0 / dt)
-        palm_gain = min(self.palm_gain, 1.0 / dt)
-        if gain < self.gain or (palm and palm_gain < self.palm_gain):
+        config = self.config  # read once a step: a live setting changes between steps
+        gain = min(config.gain, 1.0 / dt)
+        palm_gain = min(config.palm_gain, 1.0 / dt)
+        if gain < config.gain or (palm and palm_gain < config.palm_gain):
             self.stats.gain_clipped_steps += 1
         robot, configuration = self.robot, self.configuration
         configuration.update(q)
         KeypointPositionTask.set_targets(self.point_tasks, tracked)
-        if self.feed_forward:
+        if config.feed_forward:
             self._track_readings(targets, tracked, dt)
         errors, jacobians, costs = self._points.errors_and_jacobians()
-        if not self.joint_limit_weighting:
+        if not config.joint_limit_weighting:
             weights = self._ones
-        elif self._toward_middle:
+        elif isinstance(self.weighting, TowardMiddleWeighting):
             # The previous step's velocity says which way each joint moves (item 15).
             weights = self.weighting.weights(q, self.last_qdot)
         else:
@@ -252,7 +360,7 @@ class CLIKController(Controller):
         def task(row: int, dofs: np.ndarray) -> Task:
             # The tasks' error is x - x_d (mink's sign); the paper's is x_d - x.
             cost = costs[row]
-            if self.feed_forward:
+            if config.feed_forward:
                 wanted = cost * (velocity[row] - gain * errors[row])
             else:
                 wanted = -gain * (cost * errors[row])
@@ -262,19 +370,18 @@ class CLIKController(Controller):
             dip = None if dip_row is None else task(dip_row, dofs)
             stack = self.finger_tasks(task(tip_row, dofs), dip)
             damping: float | list[float] = (
-                [adaptive_damping(jacobian, self.damping, self.damping_threshold)
-                 for jacobian, _ in stack] if self.adaptive_damping else self.damping)
+                [adaptive_damping(jacobian, config.damping, config.damping_threshold)
+                 for jacobian, _ in stack] if self.adaptive_damping else config.damping)
             qdot[dofs] = self._solve(stack, damping, weights[dofs])
-        if palm and len(robot.arm_dofs):
+        if position is not None and rotation is not None and len(robot.arm_dofs):
             # A fixed-base hand has only the two wrist joints here, so the 6-D task is
             # met as far as they allow: the damping keeps the rest finite (best effort).
-            self.palm_task.set_target(targets.palm_position, targets.palm_rotation,
-                                      check=False)
+            self.palm_task.set_target(position, rotation, check=False)
             arm = robot.arm_dofs
             cost = self.palm_task.cost
             jacobian = cost[:, None] * self.palm_task.compute_jacobian(configuration)[:, arm]
             error = -palm_gain * (cost * self.palm_task.compute_error(configuration))
-            qdot[arm] = prioritized_solution([(jacobian, error)], self.palm_damping,
+            qdot[arm] = prioritized_solution([(jacobian, error)], config.palm_damping,
                                              weights[arm])
         # Joints are hinges and slides only, so qpos and qvel index alike (models.py).
         np.multiply(qdot, dt, out=self._q_next)
@@ -302,53 +409,9 @@ class SingleTaskCLIK(CLIKController):
 
     Args:
         robot: The robot model.
-        gain: Finger task gain :math:`K` [1/s]. 20 gives :math:`K \Delta t = 0.2` at
-            100 Hz (the error falls by a fifth per step, no overshoot); clipped to
-            :math:`1/\Delta t` at slow rates.
-        damping: :math:`\lambda` of the finger tasks [m/rad]. 0.01 m/rad keeps joint speeds
-            below :math:`|v| / (2\lambda)` at singular (straight) fingers while barely
-            touching a bent finger, whose tip Jacobian has singular values of 0.01-0.1 m/rad
-            (a straight finger's smallest is about 1e-3 m/rad, or 0).
-        palm_gain: Palm pose task gain [1/s].
-        palm_damping: :math:`\lambda` of the palm task [m/rad, rad/rad]; the arm's
-            Jacobian entries are of order 0.1-1, so 0.05 only acts near arm singularities.
-        joint_limit_weighting: Apply the eq. 16 weights (False: :math:`W_1 = I`).
-        first_weighting: The weights of the first step after a reset, which has no previous
-            gradient: ``"growing"`` (the paper: every joint weighted, a slow start,
-            ``paper-notes.md`` item 9) or ``"unit"``.
-        limit_eps: Distance to a limit, as a fraction of the range, below which the
-            joint-limit gradient is clipped (keeps it finite on a limit) [-]
-            (``"gradient-growth"`` only: the toward-middle rule adds the code's offset
-            :data:`~qpretarget.control.pseudo_inverse.AS_CODED_GRADIENT_OFFSET` instead).
-        prioritization: ``"textbook"``: Algorithm 1 corrected (``paper-notes.md`` item 4,
-            :func:`~qpretarget.control.pseudo_inverse.prioritized_solution`);
-            ``"as-coded"``: the authors' code, each task's own damped pseudo-inverse under
-            the accumulated :math:`\prod (I - J^* J)` (item 14,
-            :func:`~qpretarget.control.pseudo_inverse.as_coded_prioritized_solution`).
-            The same for one task (``clik-single``, ``clik-augmented``).
-        weighting_rule: ``"gradient-growth"``: eq. 16 weighs a joint whose
-            :math:`|\partial H/\partial q|` grew (item 3,
-            :class:`~qpretarget.control.pseudo_inverse.JointLimitWeighting`);
-            ``"toward-middle"``: unless the previous step moved it toward the middle of
-            its range (item 15,
-            :class:`~qpretarget.control.pseudo_inverse.TowardMiddleWeighting`).
-        feed_forward: Add the target velocity :math:`\dot x_d` of eq. 14 from consecutive
-            readings (item 13; see :class:`CLIKController`).
-        damping_mode: ``"constant"``: :math:`\lambda` = ``damping`` for every finger
-            task; ``"adaptive"``: ``damping`` is :math:`\lambda_{max}` and each task's
-            :math:`\lambda` follows
-            :func:`~qpretarget.control.pseudo_inverse.adaptive_damping` (item 12). The
-            palm task keeps ``palm_damping`` in both.
-        damping_threshold: :math:`\varepsilon` of the adaptive damping [m/rad].
-        control_rate: The loop rate this configuration is meant for [Hz] (a
-            :class:`~qpretarget.retarget.Retargeter` steps at it); ``step`` itself
-            integrates over the ``dt`` it is given. None: the caller's rate.
-        pose_blend: The Retargeter's palm-pose filter: ``"slerp"`` or ``"linear"``
-            (:class:`~qpretarget.filters.LinearQuaternionPoseFilter`, item 16); the
-            controller does not use it.
-
-    The arguments are the fields of a :class:`~qpretarget.config.CLIKConfig`, which checks
-    them; the controller keeps it as :attr:`config`.
+        config: Its settings: a :class:`CLIKConfig`, its dict, a JSON file's path, or None
+            for the defaults (whose reasons :class:`CLIKConfig` gives).
+        **settings: Single settings that override ``config``'s (its fields).
 
     Raises:
         InvalidParameter: For a gain that is not positive, a negative damping, or an unknown

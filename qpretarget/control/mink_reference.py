@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 from typing import Any
 
 import mink
@@ -41,37 +42,33 @@ class MinkIK(QPController):
 
     name = "mink-ik"
 
-    def build_solver(self, palm: bool) -> tuple[list, list, list, Any]:
+    def build_solver(self, palm: bool) -> SimpleNamespace:
+        # What mink.solve_ik is called with (its damping set at each step, as for ours).
         limits = list(self.limits)
         box, _ = split_limits(limits, self.configuration)
-        return self.tasks(palm), limits, self.constraints(), box
+        return SimpleNamespace(tasks=self.active_tasks(palm), limits=limits,
+                               constraints=list(self.constraints), box=box, damping=0.0)
 
     def reset(self, q: np.ndarray) -> None:
         """Nothing to reset: mink keeps no state between solves."""
 
-    def solver_for(self, palm: bool) -> Any:
-        built = self._solvers.get(palm)
-        if built is None:
-            built = self._solvers[palm] = self.build_solver(palm)
-        return built
-
     def solve_iteration(self, solver: Any, dt: float) -> np.ndarray:
-        tasks, limits, constraints, box = solver
+        box, solver_name = solver.box, self.config.solver
         started = time.perf_counter()
         try:
-            velocity = mink.solve_ik(self.configuration, tasks, dt, self.solver,
-                                     damping=self.damping, limits=limits,
-                                     constraints=constraints or None)
+            velocity = mink.solve_ik(self.configuration, solver.tasks, dt, solver_name,
+                                     damping=solver.damping, limits=solver.limits,
+                                     constraints=solver.constraints or None)
             step = np.asarray(velocity, dtype=float).reshape(self.robot.model.nv) * dt
             found = bool(np.isfinite(step.sum()))
             status = "solved" if found else "solved, but the solution is not finite"
         except Exception as error:  # noqa: BLE001 - the policy holds q, counts and warns
             step, found = None, False
             status = (str(error) if isinstance(error, mink.NoSolutionFound)
-                      else f"{self.solver} raised {error!r} in mink.solve_ik")
+                      else f"{solver_name} raised {error!r} in mink.solve_ik")
         self.last_solve_time = time.perf_counter() - started
         self.last_status = status
         lower, upper = box.compute(dt)
         result = QPResult(step if found else None, found, 0, self.last_solve_time, status,
                           problem=(lower, upper))
-        return step_from(result, lower, upper, self.stats, self.solver)
+        return step_from(result, lower, upper, self.stats, solver_name)

@@ -538,8 +538,12 @@ def _check_tasks(tasks: Sequence[tuple[np.ndarray, np.ndarray]],
     if len(tasks) == 0:
         raise InvalidParameter("A prioritized solution needs at least one (J, v) task.")
     n = np.asarray(tasks[0][0]).shape[-1]
-    dampings = ([_check_damping(damping)] * len(tasks) if np.ndim(damping) == 0
-                else [_check_damping(d) for d in damping])
+    if isinstance(damping, Sequence):
+        dampings = [_check_damping(d) for d in damping]
+    elif np.ndim(damping) == 0:
+        dampings = [_check_damping(damping)] * len(tasks)
+    else:  # an array of dampings
+        dampings = [_check_damping(d) for d in np.asarray(damping).ravel()]
     if len(dampings) != len(tasks):
         raise InvalidParameter(
             f"damping has {len(dampings)} entries for {len(tasks)} tasks; give one per task "

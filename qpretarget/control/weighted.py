@@ -35,7 +35,10 @@ class WeightedQP(QPController):
 
     The priority levels are costs orders of magnitude apart (defaults: tips 1, DIPs 0.1,
     posture 1e-3, so squared weights 1, 1e-2, 1e-6); joint limits are hard box bounds at
-    every step. Parameters: see :class:`~qpretarget.control.qp_controller.QPController`.
+    every step. Tasks of yours (``extra_tasks``, or ``controller.tasks``) join the same QP
+    with their own costs. Parameters: see
+    :class:`~qpretarget.control.qp_controller.QPController`; settings:
+    :class:`~qpretarget.control.qp_controller.QPConfig`.
 
     Example:
         >>> import numpy as np
@@ -55,13 +58,14 @@ class WeightedQP(QPController):
     daqp_warm_start = False
 
     def build_solver(self, palm: bool) -> IKSolver:
-        return IKSolver(self.configuration, self.tasks(palm), limits=self.limits,
-                        constraints=self.constraints(), solver=self.solver,
-                        damping=self.damping, persistent=self.persistent,
-                        solver_options=self.solver_options)
+        config = self.config
+        return IKSolver(self.configuration, self.active_tasks(palm), limits=self.limits,
+                        constraints=self.constraints, solver=config.solver,
+                        damping=config.damping, persistent=config.persistent,
+                        solver_options=self.backend_options)
 
     def solve_iteration(self, solver: Any, dt: float) -> np.ndarray:
         # A control step of several iterations shares the speed limit's v dt among them.
-        result = solver.compute_step(dt, dt / self.iterations)
+        result = solver.compute_step(dt, dt / self.config.iterations)
         self.last_solve_time, self.last_status = result.solve_time, result.status
-        return step_from(result, solver.lower, solver.upper, self.stats, self.solver)
+        return step_from(result, solver.lower, solver.upper, self.stats, self.config.solver)
