@@ -9,6 +9,50 @@ from collections.abc import Iterable
 # (``except mink.exceptions.TargetNotSet``) keeps working with our tasks.
 from mink import exceptions as _mink
 
+__all__ = [
+    "BadReading",
+    "DegeneratePointSet",
+    "InaccurateSolutionWarning",
+    "InputFileNotFound",
+    "InvalidInputFile",
+    "InvalidKeypointMap",
+    "InvalidKeypoints",
+    "InvalidModelFile",
+    "InvalidParameter",
+    "InvalidRotation",
+    "InvalidScene",
+    "InvalidTarget",
+    "InvalidTaskDefinition",
+    "IterativeSolverDeadlineWarning",
+    "ModelFileNotFound",
+    "ModelNotFound",
+    "NoCollisionPairs",
+    "NoCoupledJoints",
+    "NoSolutionFound",
+    "NonFiniteInput",
+    "OPTION",
+    "PeerAssetsNotFound",
+    "PeerNotInstalled",
+    "QPRetargetError",
+    "QPRetargetWarning",
+    "RenderingUnavailable",
+    "RunTooLarge",
+    "SceneNotFound",
+    "SkippedReadingWarning",
+    "SolverFailureWarning",
+    "SolverNotInstalled",
+    "TargetNotSet",
+    "UnknownController",
+    "UnknownFilter",
+    "UnknownFinger",
+    "UnknownJoint",
+    "UnknownKeypoint",
+    "UnknownTaskFrame",
+    "UnknownTrajectory",
+    "UntrustedPickle",
+    "ViewerUnavailable",
+]
+
 #: The placeholder for an argument's name in the message of an error about that argument.
 OPTION = "{option}"
 

@@ -34,6 +34,19 @@ from .exceptions import (
     UnknownFilter,
 )
 
+__all__ = [
+    "ArrayFilter",
+    "FILTERS",
+    "LinearQuaternionPoseFilter",
+    "LowPassFilter",
+    "OneEuroFilter",
+    "PoseFilter",
+    "PoseLowPassFilter",
+    "ROTATION_TOLERANCE",
+    "filter_name",
+    "make_filter",
+]
+
 #: A rotation matrix may deviate this much from orthonormality (Frobenius norm of
 #: R^T R - I) and still be accepted; HPE-derived rotations come from an SVD and are far closer.
 ROTATION_TOLERANCE = 1e-6
@@ -48,6 +61,19 @@ class ArrayFilter(Protocol):
 
     def reset(self) -> None:
         """Forget the state; the next reading initialises the filter again."""
+        ...
+
+
+class PoseFilter(Protocol):
+    """What every pose filter offers (:class:`PoseLowPassFilter`,
+    :class:`LinearQuaternionPoseFilter`), so that a Preprocessor can take any of them."""
+
+    def update(self, position: ArrayLike, rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Feed one pose reading and return the filtered (position, rotation matrix)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget the state; the next pose initialises the filter again."""
         ...
 
 
@@ -179,9 +205,11 @@ class LowPassFilter:
         if self.alpha == 1.0:
             self._state[...] = reading
         else:
-            np.subtract(reading, self._state, out=self._step)
-            self._step *= self.alpha
-            self._state += self._step
+            step = self._step
+            assert step is not None  # allocated with the state, on the first reading
+            np.subtract(reading, self._state, out=step)
+            step *= self.alpha
+            self._state += step
         return self._state.copy()
 
 
@@ -200,9 +228,10 @@ class _QuaternionPoseFilter:
     @property
     def value(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The filtered (position (3,) [m], rotation (3, 3)), or None before the first pose."""
-        if self._quaternion is None:
+        position = self._position.value
+        if self._quaternion is None or position is None:
             return None
-        return self._position.value, _rotation_matrix(self._quaternion)
+        return position, _rotation_matrix(self._quaternion)
 
     def reset(self) -> None:
         """Forget the state; the next pose initialises the filter again."""
@@ -425,6 +454,8 @@ class OneEuroFilter:
             self._time = t
             return reading.copy()
         _check_shape(reading, self._state.shape, "reading")
+        # Both are set with the state, on the first reading.
+        assert self._time is not None and self._speed is not None
         period = t - self._time
         if period <= 0.0:
             raise InvalidParameter(

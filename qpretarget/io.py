@@ -25,6 +25,7 @@ import pickle
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
@@ -38,6 +39,15 @@ from .exceptions import (
 )
 from .keypoints import NUM_KEYPOINTS, as_float_array, check_sequence
 
+__all__ = [
+    "DUPLICATE_TIMES",
+    "DuplicateTimes",
+    "KeypointSequence",
+    "SUPPORTED_SUFFIXES",
+    "read_keypoints",
+    "write_keypoints",
+]
+
 #: File name endings :func:`read_keypoints` understands.
 SUPPORTED_SUFFIXES: tuple[str, ...] = (".npz", ".pkl", ".pickle")
 
@@ -48,7 +58,8 @@ _MEDIAPIPE_HELP = "the MediaPipe format: 'world_landmarks' (T, 21, 3), 'fps', 'd
 
 #: What a reader does with a frame whose time repeats the previous frame's: drop it (and
 #: count it in :attr:`KeypointSequence.duplicates_dropped`), or refuse the file.
-DUPLICATE_TIMES: tuple[str, ...] = ("drop", "refuse")
+DuplicateTimes = Literal["drop", "refuse"]
+DUPLICATE_TIMES: tuple[DuplicateTimes, ...] = ("drop", "refuse")
 
 #: The only globals the safe unpickler builds: numpy's array and scalar reconstructors and
 #: the bytes decoder of protocol 2. Lists, tuples, dicts, strings, numbers and None need no
@@ -150,6 +161,7 @@ class KeypointSequence:
             >>> KeypointSequence(np.array([0.0]), np.zeros((1, 21, 3))).num_valid
             1
         """
+        assert self.valid is not None  # set by __post_init__
         return int(np.count_nonzero(self.valid))
 
 
@@ -220,7 +232,7 @@ def _drop_repeated_times(t: np.ndarray, keypoints: np.ndarray, valid: np.ndarray
 
 
 def read_keypoints(path: str | Path, fps: float | None = None, *, trust_pickle: bool = False,
-                   duplicate_times: str = "drop") -> KeypointSequence:
+                   duplicate_times: DuplicateTimes = "drop") -> KeypointSequence:
     """Read a keypoint sequence from a file, recognising its format from its content.
 
     Formats:
@@ -321,7 +333,8 @@ def _with_source(function, path: Path, *args):
         raise InvalidKeypoints(f"{path}: {exc}") from exc
 
 
-def _read_npz(path: Path, fps: float | None, duplicate_times: str = "drop") -> KeypointSequence:
+def _read_npz(path: Path, fps: float | None,
+              duplicate_times: DuplicateTimes = "drop") -> KeypointSequence:
     try:
         with np.load(path, allow_pickle=False) as data:
             keys = list(data.files)
@@ -467,7 +480,10 @@ def write_keypoints(path: str | Path, seq: KeypointSequence) -> Path:
                                "ends otherwise.")
     if not path.parent.is_dir():
         raise InvalidParameter(f"The folder {path.parent} does not exist; create it first.")
-    arrays = {"keypoints": seq.keypoints, "t": seq.t, "valid": np.asarray(seq.valid, dtype=bool)}
+    # Any: numpy's stub types savez(**arrays) against its keyword ``allow_pickle: bool``
+    # as well, so a dict of arrays is rejected.
+    arrays: dict[str, Any] = {
+        "keypoints": seq.keypoints, "t": seq.t, "valid": np.asarray(seq.valid, dtype=bool)}
     if seq.fps is not None:
         arrays["fps"] = np.float64(seq.fps)
     np.savez(path, **arrays)

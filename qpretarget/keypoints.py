@@ -18,6 +18,30 @@ import numpy as np
 
 from .exceptions import InvalidKeypoints
 
+__all__ = [
+    "DIP_INDICES",
+    "DIP_POINTS",
+    "FINGERS",
+    "FINGER_CHAINS",
+    "FINGER_POINT_INDICES",
+    "KEYPOINT_INDEX",
+    "KEYPOINT_NAMES",
+    "MAX_HAND_SPAN_M",
+    "MIN_HAND_SPAN_M",
+    "MIRROR",
+    "NUM_KEYPOINTS",
+    "PALM_INDICES",
+    "TIP_AND_DIP_POINTS",
+    "TIP_INDICES",
+    "TIP_POINTS",
+    "as_float_array",
+    "as_frame",
+    "check_frame",
+    "check_sequence",
+    "frame_is_finite",
+    "hand_span",
+]
+
 NUM_KEYPOINTS = 21
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")

@@ -26,6 +26,22 @@ from .exceptions import InvalidParameter
 from .keypoints import DIP_POINTS, FINGER_CHAINS, FINGER_POINT_INDICES, TIP_POINTS
 from .results import RetargetResult
 
+__all__ = [
+    "ERROR_SAMPLE_RATE",
+    "JointLimitViolations",
+    "Summary",
+    "VIOLATION_TOLERANCE",
+    "estimate_lag",
+    "format_summary",
+    "joint_limit_violations",
+    "joint_smoothness",
+    "per_finger_errors",
+    "point_errors",
+    "sample_indices",
+    "step_response_lag",
+    "summarize",
+]
+
 #: The paper samples its errors at 10 Hz.
 ERROR_SAMPLE_RATE = 10.0
 #: Joint-limit violations smaller than this [rad] are rounding, not violations.

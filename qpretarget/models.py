@@ -36,6 +36,18 @@ from .exceptions import (
 )
 from .keypoints import FINGER_CHAINS, FINGERS, KEYPOINT_INDEX, KEYPOINT_NAMES
 
+__all__ = [
+    "BUILTIN_MAPS",
+    "BUILTIN_MODELS",
+    "INITIAL_LIMIT_MARGIN",
+    "KeypointMap",
+    "KeypointSite",
+    "RobotModel",
+    "assets_dir",
+    "load_model",
+    "maps_dir",
+]
+
 #: Built-in models, authored by this project, shipped in ``assets/``.
 BUILTIN_MODELS: dict[str, str] = {
     "shadow_hand": "shadow_hand.xml",

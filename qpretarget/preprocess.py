@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from .exceptions import BadReading, DegeneratePointSet, InvalidParameter, SkippedReadingWarning
-from .filters import ArrayFilter, PoseLowPassFilter, filter_name, make_filter
+from .filters import ArrayFilter, PoseFilter, PoseLowPassFilter, filter_name, make_filter
 from .keypoints import (
     MAX_HAND_SPAN_M,
     MIN_HAND_SPAN_M,
@@ -39,6 +39,16 @@ from .registration import (
 )
 from .scaling import FingerScaler
 from .targets import Targets
+
+__all__ = [
+    "HANDS",
+    "PreprocessStats",
+    "Preprocessor",
+    "REACH_FACTOR",
+    "SKIP_REASONS",
+    "WARNED_REASONS",
+    "arm_reach",
+]
 
 #: Why a reading is skipped: the keys of :attr:`PreprocessStats.skipped` and of a run's
 #: ``settings["skipped_readings"]``, in the order the checks run.
@@ -230,7 +240,7 @@ class Preprocessor:
         self.pose_alpha = self.alpha if pose_alpha is None else float(pose_alpha)
         self.keypoint_filter = _build_keypoint_filter(keypoint_filter, self.alpha,
                                                       filter_params)
-        self.pose_filter = PoseLowPassFilter(self.pose_alpha)
+        self.pose_filter: PoseFilter = PoseLowPassFilter(self.pose_alpha)
         self.reference_points = robot.hand_frame_keypoints()
         self.palm_reference = self.reference_points[list(PALM_INDICES)]
         # The robot's palm points, checked once here rather than in every reading's fit.
@@ -361,36 +371,42 @@ class Preprocessor:
         self.stats.readings += 1
         points = as_frame(keypoints)
         if not frame_is_finite(points):
-            return self._skip("non_finite", "The reading holds NaN or infinity.")
+            self._skip("non_finite", "The reading holds NaN or infinity.")
+            return None
         if t is None:
             t = time.monotonic()
         else:
             t = float(t)
             if not math.isfinite(t):
-                return self._skip("bad_time", f"The reading's time t = {t} is not finite.")
+                self._skip("bad_time", f"The reading's time t = {t} is not finite.")
+                return None
             if self._last_time is not None and t <= self._last_time:
-                return self._skip(
+                self._skip(
                     "duplicate_time" if t == self._last_time else "bad_time",
                     f"The reading's time t = {t} s does not follow the previous reading's "
                     f"t = {self._last_time} s: time stamps must increase.")
+                return None
         mirror, score = self._judge_hand(points)
         if mirror:
             points = points * MIRROR
         try:
             similarity = umeyama(points[self._palm_rows], self.palm_reference, check_target=False)
         except DegeneratePointSet as error:
-            return self._skip("degenerate", str(error), error)
+            self._skip("degenerate", str(error), error)
+            return None
         span = hand_span(points)
         if not MIN_HAND_SPAN_M <= span <= MAX_HAND_SPAN_M:
-            return self._skip(
+            self._skip(
                 "implausible_scale",
                 f"The reading's hand spans {span:.3g} m from the wrist to its farthest point, "
                 f"outside {MIN_HAND_SPAN_M:g} to {MAX_HAND_SPAN_M:g} m (a human hand spans "
                 "about 0.2 m)." + (" If the input is in millimetres, divide it by 1000."
                                    if span > MAX_HAND_SPAN_M else ""))
+            return None
         wrong = self._wrong_hand(score)
         if wrong is not None:
-            return self._skip("wrong_hand", wrong)
+            self._skip("wrong_hand", wrong)
+            return None
         if self.reach is not None and self.hpe_to_world is not None:
             # The raw reading's palm in the world: eq. 7's position, then the calibration.
             hpe_position = (similarity.translation @ similarity.rotation) / -similarity.scale
@@ -398,18 +414,20 @@ class Preprocessor:
             base, reach = self.reach
             distance = float(np.linalg.norm(position - base))
             if distance > REACH_FACTOR * reach:
-                return self._skip(
+                self._skip(
                     "out_of_reach",
                     f"The reading puts the palm target {distance:.3g} m from the arm's base, "
                     f"beyond {REACH_FACTOR:g} times the arm's reach of {reach:.3g} m: the "
                     "estimator has likely lost the hand (or its frame jumped).")
+                return None
         self._last_time = t
         filtered = self.keypoint_filter.update(points, t)
         try:
             filtered_similarity = umeyama(filtered[self._palm_rows], self.palm_reference,
                                           check_target=False)
         except DegeneratePointSet as error:  # a blend of good readings, in theory only
-            return self._skip("degenerate", str(error), error)
+            self._skip("degenerate", str(error), error)
+            return None
         hand_points = self.scaler.scale(filtered_similarity.apply(filtered))
         # The unfiltered targets are kept for lag measurements only.
         self.last_unfiltered = self.scaler.scale(similarity.apply(points))

@@ -27,6 +27,19 @@ from numpy.typing import ArrayLike
 from .exceptions import DegeneratePointSet, InvalidKeypoints, InvalidRotation, NonFiniteInput
 from .keypoints import NUM_KEYPOINTS, PALM_INDICES
 
+__all__ = [
+    "HANDEDNESS_INDICES",
+    "HANDEDNESS_MARGIN",
+    "ORTHOGONALITY_TOLERANCE",
+    "RANK_TOLERANCE",
+    "Similarity",
+    "hand_pose_from_similarity",
+    "handedness_of_covariance",
+    "handedness_score",
+    "register_hand",
+    "umeyama",
+]
+
 #: Default relative rank tolerance: a point set whose second singular value (of the centred
 #: points) is below this fraction of the first is treated as collinear. A human palm has a
 #: ratio near 0.5; at 1e-6 the rotation about the line would be fixed by noise alone.

@@ -64,6 +64,11 @@ import numpy as np
 
 from .exceptions import InvalidInputFile, InvalidParameter
 
+__all__ = [
+    "REQUIRED_KEYS",
+    "RetargetResult",
+]
+
 REQUIRED_KEYS = ("t", "q", "joint_names", "targets", "robot_points", "site_names", "model",
                  "model_xml", "step_time", "hpe_t", "keypoints", "settings")
 
@@ -114,15 +119,18 @@ class RetargetResult:
             raise InvalidParameter(
                 f"Results files are .npz archives; {path} ends otherwise (numpy would write "
                 f"{path}.npz). Give a name ending in .npz, in lower case.")
-        if path.parent and not path.parent.exists():
+        if not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
+        # Any: numpy's stub types savez_compressed(**arrays) against its keyword
+        # ``allow_pickle: bool`` as well, so a dict of arrays is rejected.
+        extra: dict[str, Any] = self.extra
         np.savez_compressed(
             path, t=self.t, q=self.q, joint_names=np.asarray(self.joint_names, dtype=str),
             targets=self.targets, desired=self.desired, robot_points=self.robot_points,
             site_names=np.asarray(self.site_names, dtype=str), model=np.asarray(self.model),
             model_xml=np.asarray(self.model_xml), step_time=self.step_time, hpe_t=self.hpe_t,
             keypoints=self.keypoints, settings=np.asarray(json.dumps(self.settings)),
-            model_assets=_zip_files(self.model_assets), **self.extra)
+            model_assets=_zip_files(self.model_assets), **extra)
         return path
 
     @property

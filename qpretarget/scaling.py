@@ -24,6 +24,11 @@ from numpy.typing import ArrayLike
 from .exceptions import InvalidKeypoints, InvalidParameter, NonFiniteInput
 from .keypoints import FINGER_CHAINS, FINGERS, NUM_KEYPOINTS
 
+__all__ = [
+    "FingerScaler",
+    "MIN_SEGMENT_LENGTH",
+]
+
 #: A human segment shorter than this [m] has no usable direction (coincident points).
 MIN_SEGMENT_LENGTH = 1e-9
 

@@ -19,12 +19,40 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from .exceptions import InvalidParameter, UnknownTrajectory
 from .keypoints import FINGER_CHAINS, FINGERS, NUM_KEYPOINTS
+
+__all__ = [
+    "ANGLE_INDEX",
+    "ANGLE_LOWER",
+    "ANGLE_NAMES",
+    "ANGLE_UPPER",
+    "BUCHHOLZ_1992",
+    "DROPOUT_MODES",
+    "DropoutMode",
+    "FINGER_ANGLE_SLICES",
+    "HumanHand",
+    "NUM_ANGLES",
+    "TRAJECTORIES",
+    "Trajectory",
+    "WristPose",
+    "angles_in_range",
+    "apply_pose",
+    "clip_angles",
+    "couple_dip",
+    "fast_trajectory",
+    "fist",
+    "make_trajectory",
+    "neutral",
+    "open_hand",
+    "sample_hpe",
+    "slow_trajectory",
+    "step_trajectory",
+]
 
 # --------------------------------------------------------------------------------------
 # Joint-angle layout
@@ -755,7 +783,9 @@ def make_trajectory(name: str, **kwargs: Any) -> Trajectory:
 # HPE sampling
 # --------------------------------------------------------------------------------------
 
-DROPOUT_MODES = ("nan", "drop")
+#: What :func:`sample_hpe` does with a lost frame: a NaN frame, or no frame.
+DropoutMode = Literal["nan", "drop"]
+DROPOUT_MODES: tuple[DropoutMode, ...] = ("nan", "drop")
 
 
 def sample_hpe(
@@ -765,7 +795,7 @@ def sample_hpe(
     dropout: float = 0.0,
     jitter: float = 0.0,
     seed: int = 0,
-    dropout_mode: str = "nan",
+    dropout_mode: DropoutMode = "nan",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sample an HPE stream from a dense trajectory.
 

@@ -8,6 +8,10 @@ import numpy as np
 
 from .keypoints import NUM_KEYPOINTS
 
+__all__ = [
+    "Targets",
+]
+
 
 @dataclass
 class Targets:

@@ -18,3 +18,7 @@ Example:
     >>> build_parser().prog
     'qpretarget'
 """
+
+# The applications are the submodules above; the package itself re-exports nothing (and
+# imports none of them, so that importing one costs no other's dependencies).
+__all__: list[str] = []

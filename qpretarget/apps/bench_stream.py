@@ -452,20 +452,24 @@ def bench_stream(stream: RecordedStream, controllers: Sequence[str] | None = Non
     runs: dict[tuple[str, str], _Run] = {}
     for name, solver in keys:
         params = {} if solver == NO_SOLVER else {"solver": solver, "point_frame": point_frame}
-        with_preset = preset is not None and issubclass(CONTROLLERS[name], CLIKController)
-        config = CLIK_PRESETS[preset]() if with_preset else None
+        config = (CLIK_PRESETS[preset]()
+                  if preset is not None and issubclass(CONTROLLERS[name], CLIKController)
+                  else None)
+        with_preset = config is not None
         controller = make_controller(name, robot, config, **params)
         q0 = robot.initial_q()
         controller.reset(q0)
         steps = None
+        run_dt = dt
         if config is not None and config.control_rate is not None:
             steps = preset_steps(count, stream.rate, config.control_rate)
+            run_dt = 1.0 / config.control_rate
         width = iterations if steps is None else max(int(steps.max()), 1)
         runs[(name, solver)] = _Run(controller, q0, np.full(count, np.nan),
                                     np.full((count, width), np.nan),
                                     np.zeros((count, robot.nq)),
                                     np.full((count, width, robot.nq), np.nan), steps=steps,
-                                    dt=dt if steps is None else 1.0 / config.control_rate,
+                                    dt=run_dt,
                                     preset=preset if with_preset else None)
     with warnings.catch_warnings():
         # Failed solves are counted per step below; their warnings would flood the table.
@@ -607,9 +611,9 @@ def _peer_rows(stream: RecordedStream, notes: list[str], cpu: str,
         return []
     api, reason = load_peer_api()
     if api is None:
-        notes.append(reason)
+        notes.append(reason or "peers skipped")
         return []
-    rows = []
+    rows: list[dict[str, Any]] = []
     for method in api.DEX_RETARGETING_METHODS:
         try:
             run = api.run_dex_retargeting(method, stream.robot, stream.hand_points)

@@ -49,7 +49,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -209,8 +209,8 @@ class EvalConfig:
             >>> EvalConfig.quick(model="shadow_hand").model
             'shadow_hand'
         """
-        values = dict(duration=4.0, seeds=1, lag_seeds=1, still_duration=4.0,
-                      real_rates=(5.0,))
+        values: dict[str, Any] = dict(duration=4.0, seeds=1, lag_seeds=1, still_duration=4.0,
+                                      real_rates=(5.0,))
         values.update(overrides)
         return cls(**values)
 
@@ -525,8 +525,18 @@ def _hand_frame(points: np.ndarray, palm: np.ndarray) -> np.ndarray:
     return np.einsum("kpi,kij->kpj", points - palm[:, :1], palm[:, 1:])
 
 
+class StepMetrics(TypedDict):
+    """What :func:`step_metrics` measures of one still-then-step run."""
+
+    lag_s: float
+    jitter_mm: float
+    jitter_speed_mm_s: float
+    final_progress: float
+    progress: np.ndarray  # the mean fingertip progress at each step of the run
+
+
 def step_metrics(result: RetargetResult, reference: np.ndarray, step_time: float,
-                 settle_from: float) -> dict[str, float]:
+                 settle_from: float) -> StepMetrics:
     """Lag [s] and jitter [mm] of a still-then-step run.
 
     The fingertips of the four moving fingers, in the palm frame: their progress is the
@@ -567,7 +577,8 @@ def step_metrics(result: RetargetResult, reference: np.ndarray, step_time: float
 
 def lag_table(robot: RobotModel, config: EvalConfig,
               tick: Callable[[str], None] = lambda _: None,
-              curves: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+              curves: dict[tuple[str, float, str], tuple[np.ndarray, np.ndarray, float]]
+              | None = None) -> list[dict[str, Any]]:
     """Lag and jitter per filter (eq. 2 at every alpha, the 1-euro filter), rate and method.
 
     ``curves``, when given, gets the first run's mean fingertip progress of every row, by
@@ -582,7 +593,7 @@ def lag_table(robot: RobotModel, config: EvalConfig,
         for label, alpha, name, params in filters + [("one-euro", 0.2, "one-euro", one_euro)]:
             for method in config.lag_methods:
                 tick(f"lag {rate:g} Hz {label} {method}")
-                runs = []
+                runs: list[StepMetrics] = []
                 for seed in range(config.lag_seeds):
                     # The step falls at another phase of the HPE clock in each run.
                     step_at = config.still_duration + (seed + 0.5) / (config.lag_seeds * rate)
@@ -629,7 +640,11 @@ def real_tables(robot: RobotModel, config: EvalConfig,
     """
     from ..io import read_keypoints
 
-    sequence = read_keypoints(config.landmarks)
+    landmarks = config.landmarks
+    if landmarks is None:
+        raise InvalidParameter("real_tables needs a landmarks file (config.landmarks).",
+                               parameter="landmarks")
+    sequence = read_keypoints(landmarks)
     native = float(1.0 / np.median(np.diff(sequence.t)))
 
     def run(method: str, alpha: float, rate: float | None) -> dict[str, Any]:
@@ -657,7 +672,7 @@ def real_tables(robot: RobotModel, config: EvalConfig,
             done = {"hpe_rate": rate or native, "alpha": 0.2, "method": method,
                     **_aggregate([run(method, 0.2, rate)])}
         table2.append(done)
-    return {"file": Path(config.landmarks).name, "frames": int(len(sequence.t)),
+    return {"file": Path(landmarks).name, "frames": int(len(sequence.t)),
             "native_rate": native, "table_i": table1, "table_ii": table2}
 
 
@@ -724,7 +739,10 @@ def _beats_baseline(tables: list[tuple[str, list[dict[str, Any]]]],
                     baseline: str) -> dict[str, Any]:
     """The goal "QP controllers beat ``baseline`` on fingertip error in every Table I cell",
     with the all-joint cells counted beside it in the evidence."""
-    losses, violations, counts, all_joint_counts = [], 0, [], []
+    losses: list[str] = []
+    counts: list[str] = []
+    all_joint_counts: list[str] = []
+    violations = 0
     qp_methods: list[str] = []
     for name, table in tables:
         cells = sorted({(r.get("trajectory", "real"), r["hpe_rate"], r["alpha"])
@@ -849,7 +867,7 @@ def run_paper_evaluation(config: EvalConfig, out: str | Path,
                        table1=table1, table1_results=kept.get("slow"))
     timing["table_ii_s"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    curves: dict[Any, Any] = {}
+    curves: dict[tuple[str, float, str], tuple[np.ndarray, np.ndarray, float]] = {}
     lag = lag_table(robot, config, tick, curves)
     timing["lag_s"] = time.perf_counter() - clock
     real = None
@@ -885,11 +903,11 @@ def run_paper_evaluation(config: EvalConfig, out: str | Path,
     figures["lag"] = plot_step_responses(
         shown, step_at, out / "lag_step_response.png",
         f"step response, {method}, {rate:g} Hz HPE (first run)").name
-    by_method = {m: (t, progress_curve) for (label, r, m), (t, progress_curve, _) in
-                 curves.items() if r == rate and label == "lowpass alpha 0.2"}
-    if by_method:
+    method_curves = {m: (t, progress_curve) for (label, r, m), (t, progress_curve, _) in
+                     curves.items() if r == rate and label == "lowpass alpha 0.2"}
+    if method_curves:
         figures["lag_methods"] = plot_step_responses(
-            by_method, step_at, out / "lag_step_response_methods.png",
+            method_curves, step_at, out / "lag_step_response_methods.png",
             f"step response per method, eq. 2 alpha 0.2, {rate:g} Hz HPE (first run; "
             f"the paper: about {PAPER_LAG_S:g} s)").name
 
@@ -1110,7 +1128,7 @@ def best_alphas(rows: list[dict[str, Any]], method: str = "clik-prioritized",
         found[label] = min(mine, key=lambda r: r[key])["alpha"]
         theirs = PAPER_TABLE_I.get((trajectory, rate))
         if theirs:
-            found[f"{label} (paper)"] = min(theirs, key=theirs.get)
+            found[f"{label} (paper)"] = min(theirs, key=theirs.__getitem__)
     return found
 
 

@@ -681,7 +681,7 @@ def plan_shot(playback: Playback, indices: np.ndarray, camera: str | None = "aut
         cam = None
     offset = _beside(model, data, playback, indices, humans, right, up)
     humans = [None if human is None else human + offset for human in humans]
-    if cam is not None:
+    if isinstance(view, str):  # the model's camera (cam)
         return Shot(cam, offset, humans)
     fovy = float(model.vis.global_.fovy)
     views = [points if human is None else np.vstack([points, human])

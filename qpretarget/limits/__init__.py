@@ -15,3 +15,15 @@ from .finger_collision import finger_collision_pairs as finger_collision_pairs
 from .finger_collision import finger_geoms as finger_geoms
 from .joint_position_box import JointPositionBoxLimit as JointPositionBoxLimit
 from .joint_position_box import joint_position_box as joint_position_box
+
+__all__ = [
+    "ConfigurationLimit",
+    "Constraint",
+    "FingerCollisionLimit",
+    "JointPositionBoxLimit",
+    "Limit",
+    "VelocityLimit",
+    "finger_collision_pairs",
+    "finger_geoms",
+    "joint_position_box",
+]

@@ -13,3 +13,18 @@ from .keypoint_position_task import KeypointPositionTask as KeypointPositionTask
 from .palm_pose_task import PalmPoseTask as PalmPoseTask
 from .tendon_coupling_task import TendonCouplingTask as TendonCouplingTask
 from .tendon_coupling_task import fixed_tendon_pairs as fixed_tendon_pairs
+
+__all__ = [
+    "CouplingLaw",
+    "DipTask",
+    "FingerPointTask",
+    "FingertipTask",
+    "GraspAssistTask",
+    "KeypointPositionTask",
+    "LinearCouplingLaw",
+    "PalmPoseTask",
+    "PolynomialCouplingLaw",
+    "PostureTask",
+    "TendonCouplingTask",
+    "fixed_tendon_pairs",
+]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from types import SimpleNamespace
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -30,6 +31,17 @@ FRAMES: tuple[str, ...] = ("hand", "world")
 # task (set_target, set_cost, gain = ...) is what the next solve uses.
 _TARGET, _COST, _GAIN, _LM_DAMPING = slice(0, 3), slice(3, 6), 6, 7
 _RECORD_SIZE = 8
+
+
+class _ModelAndData(Protocol):
+    """What a :class:`KeypointRowWriter` reads of a configuration: a ``mink.Configuration``,
+    or any object with its MuJoCo ``model`` and ``data``."""
+
+    @property
+    def model(self) -> mujoco.MjModel: ...
+
+    @property
+    def data(self) -> mujoco.MjData: ...
 
 
 def resolve_keypoint(keypoint: int | str) -> int:
@@ -139,7 +151,8 @@ class PointJacobians:
         True
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, bodies: Sequence[int]):
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 bodies: Sequence[int] | npt.NDArray[np.integer[Any]]):
         count = len(bodies)
         self._arguments = (model, data, tuple(int(body) for body in bodies))
         self.chains = np.array([dof_chain(model, int(body)) for body in bodies])[:, None, :]
@@ -270,7 +283,9 @@ class KeypointPositionTask(Task):
             raise UnknownTaskFrame(frame, FRAMES)
         self._record = np.full(_RECORD_SIZE, np.nan)
         self._block: KeypointTaskBlock | None = None
-        super().__init__(cost=cost, gain=gain, lm_damping=lm_damping)
+        # mink types ``cost`` as an array; mink's ``self.cost = cost`` goes through our
+        # ``cost`` setter, which takes any array-like (a scalar included).
+        super().__init__(cost=cost, gain=gain, lm_damping=lm_damping)  # type: ignore[arg-type]
         self.robot = robot
         self.keypoint = resolve_keypoint(keypoint)
         self.keypoint_name = KEYPOINT_NAMES[self.keypoint]
@@ -538,8 +553,8 @@ class KeypointRowWriter:
         [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]
     """
 
-    def __init__(self, tasks: Sequence[KeypointPositionTask], configuration: Configuration,
-                 bind: bool = True):
+    def __init__(self, tasks: Sequence[KeypointPositionTask],
+                 configuration: Configuration | _ModelAndData, bind: bool = True):
         tasks = list(tasks)
         first = tasks[0]
         if any(task.frame != first.frame or task.robot.model is not first.robot.model
@@ -759,6 +774,8 @@ class KeypointRowWriter:
         """
         if not self._uses_lm:
             return 0.0
+        # _uses_lm is set only by write, which then records the buffers it wrote.
+        assert self._errors_seen is not None
         errors = self._errors_seen[start:stop]
         if self._uniform_lm is not None:
             return self._uniform_lm * float(errors.dot(errors))

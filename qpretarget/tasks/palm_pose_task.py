@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import mujoco
 import numpy as np
@@ -168,7 +169,9 @@ class PalmPoseTask(Task):
                 position and a (3, 3) rotation matrix, are then used as they are.
         """
         if not check:
-            self._position, self._rotation = position, rotation
+            # The caller's (3,) and (3, 3) float arrays, as they are (see ``check``).
+            self._position = cast(np.ndarray, position)
+            self._rotation = cast(np.ndarray, rotation)
             return
         owner = self.__class__.__name__
         self._position = point_target(position, owner)

@@ -139,6 +139,7 @@ def dex_urdf_dir(urdf_dir: str | Path | None = None) -> Path:
         >>> dex_urdf_dir().name  # doctest: +SKIP
         'hands'
     """
+    candidate: Path | None
     if urdf_dir is not None:
         candidate = Path(urdf_dir)
     else:
@@ -502,7 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ...models import load_model
 
     parser = argparse.ArgumentParser(prog="python -m qpretarget.apps.peers.dex_retargeting",
-                                     description=main.__doc__.splitlines()[0])
+                                     description=main.__doc__.splitlines()[0]
+                                     if main.__doc__ else None)
     parser.add_argument("model", help="MJCF of the robot (the Menagerie Shadow Hand)")
     parser.add_argument("landmarks", help="keypoint file (e.g. the real landmarks .npz)")
     parser.add_argument("--alpha", type=float, default=0.2, help="our pre-filter (default 0.2)")
