@@ -30,7 +30,7 @@ import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -84,8 +84,12 @@ def versions(extra: Sequence[str] = ()) -> dict[str, str]:
     return found
 
 
-def block_schedule(names: Sequence[str], count: int,
-                   block: int) -> Iterator[tuple[str, range]]:
+#: What :func:`block_schedule` schedules: a name, or any other key of the runs.
+Key = TypeVar("Key")
+
+
+def block_schedule(names: Sequence[Key], count: int,
+                   block: int) -> Iterator[tuple[Key, range]]:
     """The order in which benchmarks run: blocks of ``block`` items per name, names in turn.
 
     Each name runs as it would in a loop of its own (warm caches) for a block, then the next
@@ -227,8 +231,8 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
             built = {name: make_controller(name, robot, solver=solver) for name in controllers}
             q = {name: robot.initial_q() for name in controllers}
             times = {name: np.zeros(steps) for name in controllers}
-            tip_error = {name: [] for name in controllers}
-            point_error = {name: [] for name in controllers}
+            tip_error: dict[str, list[float]] = {name: [] for name in controllers}
+            point_error: dict[str, list[float]] = {name: [] for name in controllers}
             violations = dict.fromkeys(controllers, 0)
             q_log = {name: np.zeros((steps, robot.nq)) for name in controllers}
             worst_difference = 0.0
@@ -238,10 +242,13 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
             # hit every controller alike.
             for name, block_steps in block_schedule(list(built), len(stream), block):
                 controller = built[name]
+                # qp-weighted (a QPController) reports the active set its steps ended on.
+                weighted = controller if name == "qp-weighted" else None
+                assert weighted is None or isinstance(weighted, QPController)
                 for k in block_steps:
                     q[name], elapsed = timed_step(controller, q[name], stream[k], dt)
-                    if k >= warmup and name == "qp-weighted":
-                        kept_steps += controller.last_status == SOLVED_ON_KEPT_ACTIVE_SET
+                    if k >= warmup and weighted is not None:
+                        kept_steps += weighted.last_status == SOLVED_ON_KEPT_ACTIVE_SET
                     if k >= warmup:
                         # The first steps of a block pay for the switch from the other
                         # controllers (cold caches), not for this one.
@@ -260,6 +267,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                     point_error[name].append(error.mean())
             if "qp-weighted" in controllers:
                 checker = make_controller("qp-weighted", robot, solver=solver)
+                assert isinstance(checker, QPController)
                 for k in range(0, steps - 1, check_every):
                     worst_difference = max(worst_difference, _solution_difference(
                         checker, q_log["qp-weighted"][k], stream[warmup + k + 1], dt))
@@ -320,10 +328,12 @@ def _solution_difference(controller: QPController, q: np.ndarray, targets: Targe
 
     # mink solves through qpsolvers: the reference is an exact solver qpsolvers knows.
     exact = [name for name in EXACT_SOLVERS if name in qpsolvers.available_solvers]
-    name = controller.solver if controller.solver in exact or not exact else exact[0]
+    # The settings, read from the config (their attributes are made at run time).
+    config = controller.config
+    name = config.solver if config.solver in exact or not exact else exact[0]
     tasks, limits, constraints = controller.mink_problem(targets)
     reference = mink.solve_ik(controller.configuration, tasks, dt, name,
-                              damping=controller.damping, limits=limits,
+                              damping=config.damping, limits=limits,
                               constraints=constraints or None) * dt
     scale = float(np.abs(reference).max())
     return float(np.abs(ours - reference).max() / scale) if scale > 0 else 0.0
@@ -390,6 +400,7 @@ def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets
                 position = targets.palm_position
                 if rotation is None:
                     position, rotation = robot.home_hand_pose()
+                assert position is not None  # a palm pose has both parts or neither
                 world = position + targets.hand_points @ rotation.T
                 for task in tips:
                     task.set_target(world[task.keypoint])

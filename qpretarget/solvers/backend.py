@@ -80,8 +80,11 @@ class QPResult:
     @property
     def primal_residual(self) -> float:
         """See the class docstring."""
-        if self._problem is not None:
-            self._residual = primal_residual(self.x, *self._problem)
+        problem = self._problem
+        if problem is not None:
+            x = self.x
+            assert x is not None, "a problem is kept only with a solution (_finish)"
+            self._residual = primal_residual(x, *problem)
             self._problem = None
         return self._residual
 
@@ -157,9 +160,11 @@ def primal_residual(x: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     return max(residual, 0.0)
 
 
-def guarded_solve(backend: QPBackend, *problem: np.ndarray | None) -> QPResult:
-    """``backend.solve(*problem)``, with whatever it raises or returns that is not a finite
-    solution turned into a failed :class:`QPResult`: a user's back-end may do either.
+def guarded_solve(backend: QPBackend, H: np.ndarray, c: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray, *rows: np.ndarray | None) -> QPResult:
+    """``backend.solve(H, c, lower, upper, *rows)`` (``rows``: ``A, b, G, h``), with whatever
+    it raises or returns that is not a finite solution turned into a failed
+    :class:`QPResult`: a user's back-end may do either.
 
     A back-end that does not promise finite solutions (:attr:`QPBackend.finite_when_found`
     False, e.g. a user's) is also checked for a solution of the problem's size, and its
@@ -174,7 +179,7 @@ def guarded_solve(backend: QPBackend, *problem: np.ndarray | None) -> QPResult:
         "broken raised RuntimeError('out of memory')"
     """
     try:
-        result = backend.solve(*problem)
+        result = backend.solve(H, c, lower, upper, *rows)
     except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
         return QPResult(None, False, 0, 0.0, f"{backend.name or type(backend).__name__} "
                         f"raised {error!r}")
@@ -183,13 +188,14 @@ def guarded_solve(backend: QPBackend, *problem: np.ndarray | None) -> QPResult:
                         ", not a QPResult")
     if backend.finite_when_found or not result.found:
         return result
-    x, size = result.x, problem[1].shape[0]
+    x, size = result.x, c.shape[0]
     try:
         iterations = int(result.iterations)
         x = None if x is None else np.asarray(x, dtype=float).reshape(size)
     except (TypeError, ValueError):
+        shape = () if result.x is None else np.shape(result.x)
         return QPResult(None, False, 0, 0.0, f"{backend.name} returned a solution of shape "
-                        f"{np.shape(result.x)} or iterations {result.iterations!r}, for a "
+                        f"{shape} or iterations {result.iterations!r}, for a "
                         f"problem of {size} variables")
     if x is None or not math.isfinite(float(x.sum())):
         return QPResult(None, False, iterations, result.solve_time,

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .active_set import SOLVED_ON_KEPT_ACTIVE_SET, BoxActiveSet
 from .backend import INFINITE_BOUND, Capabilities, QPBackend, QPResult, box_excess
 from .registry import register_backend
+
+if TYPE_CHECKING:
+    import daqp  # at run time imported in __init__, when a back-end is made
 
 
 @register_backend
@@ -66,7 +69,7 @@ class DaqpBackend(QPBackend):
         self._shape: tuple[int, int, int] | None = None
         self._box_size: int | None = None
         self._box_active: np.ndarray | None = None
-        self._box_workspace: object | None = None
+        self._box_workspace: daqp.Model | None = None
         self._kept: BoxActiveSet | None = None
         self._H_seen: np.ndarray | None = None
         self._H_diagonal = np.zeros(0)
@@ -79,7 +82,7 @@ class DaqpBackend(QPBackend):
         self._box_active = None
         self._box_workspace = None
 
-    def _workspace(self, *problem: np.ndarray) -> object:
+    def _workspace(self, *problem: np.ndarray) -> daqp.Model:
         """A ``daqp.Model`` set up for ``problem`` with our settings."""
         workspace = self._daqp.Model()
         workspace.setup(*problem)
@@ -133,9 +136,10 @@ class DaqpBackend(QPBackend):
         np.multiply(c, scale, out=scaled_c)
         # DAQP reads sense and leaves it as it was: it stays zero (all constraints free at
         # the start) unless a warm start marks the last active set.
-        warm = self.warm_start and self._box_active is not None
-        if warm:
-            sense[:] = self._box_active
+        box_active = self._box_active if self.warm_start else None
+        warm = box_active is not None
+        if box_active is not None:
+            sense[:] = box_active
         started = time.perf_counter()
         try:
             workspace = self._box_workspace

@@ -253,9 +253,9 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
         # Per level, views made once: its writers, rows, negated errors, Gram matrix (the
         # product's output), H's diagonal in it, and H and c.
         self._levels = []
-        for level, (level_slices, (first, last)) in enumerate(zip(slices, bounds,
+        for index, (level_slices, (first, last)) in enumerate(zip(slices, bounds,
                                                                   strict=True)):
-            gram = self._gram[level]
+            gram = self._gram[index]
             self._levels.append((level_slices, first, last, self._stacked[first:last].T,
                                  self._errors[first:last], gram,
                                  gram.reshape(-1)[: nv * (nv + 2): nv + 2],
@@ -389,9 +389,11 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
             NoSolutionFound: When level 1 has no solution.
         """
         result = self.compute_step(dt)
+        x = result.x
         if not result.found:
             raise NoSolutionFound(self.solver, result)
-        return result.x / dt
+        assert x is not None  # level 1 was solved
+        return x / dt
 
 
 def solve_hierarchy(configuration: mink.Configuration, levels: Sequence[Sequence[Any]],

@@ -215,9 +215,11 @@ class IKSolver(RebuiltWhenCopied):
             NoSolutionFound: When the back-end finds no solution (also mink's).
         """
         result = self.compute_step(dt)
+        x = result.x
         if not result.found:
             raise NoSolutionFound(self.solver, result)
-        return result.x / dt
+        assert x is not None  # a result found has a solution
+        return x / dt
 
 
 #: Solvers kept by :func:`solve_ik` between calls, by what they were built from.

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .backend import Capabilities, QPBackend, QPResult, box_excess, objective_scale
 from .registry import register_backend
+
+if TYPE_CHECKING:
+    import osqp  # at run time imported in __init__, when a back-end is made
 
 #: Status of a problem solved without OSQP: no inequality is active at its solution.
 MINIMISER_STATUS = "solved without OSQP: no inequality active"
@@ -81,7 +84,7 @@ class OsqpBackend(QPBackend):
 
         self._osqp = osqp
         self._sparse = sparse
-        self._solver = None
+        self._solver: osqp.OSQP | None = None
         self._shape: tuple[int, int] | None = None
 
     def reset(self) -> None:
@@ -110,18 +113,20 @@ class OsqpBackend(QPBackend):
                                                           a_cols_all[order])), shape=(n + m, n))
         return P, A
 
-    def _run(self, polish: bool = True):
+    @staticmethod
+    def _run(solver: osqp.OSQP, polish: bool = True) -> Any:
+        """``solver.solve()`` (an ``osqp.OSQP`` that is set up), polishing or not."""
         # osqp >= 1.0 warns on every solve() that the default of raise_error will change;
         # failures are read from the status here, so ask for no exception explicitly.
         if not polish:
-            self._solver.update_settings(polishing=False)
+            solver.update_settings(polishing=False)
         try:
-            return self._solver.solve(raise_error=False)
+            return solver.solve(raise_error=False)
         except TypeError:  # an osqp without the raise_error argument
-            return self._solver.solve()
+            return solver.solve()
         finally:
             if not polish:
-                self._solver.update_settings(polishing=True)
+                solver.update_settings(polishing=True)
 
     @staticmethod
     def _equality_minimiser(H, c, lower, upper, A, b, G, h
@@ -168,13 +173,15 @@ class OsqpBackend(QPBackend):
         if polish:
             x, excess, multipliers = self._equality_minimiser(H, c, lower, upper, A, b, G, h)
             if excess < 0.0:
+                solver = self._solver
                 if self._shape == (n, m):
+                    assert solver is not None  # a shape is kept with its workspace
                     # Keep the workspace's start at this solution, as a solve of OSQP's
                     # would have (multipliers: box rows, equality rows, inequality rows).
                     duals = np.zeros(n + m)
                     if multipliers is not None:
                         duals[n:n + multipliers.size] = multipliers
-                    self._solver.warm_start(x=x, y=duals)
+                    solver.warm_start(x=x, y=duals)
                 return self._finish(x, True, 0, started, MINIMISER_STATUS,
                                     lower, upper, A, b, G, h)
             # Just outside: the bound it crosses binds with a multiplier OSQP reads as
@@ -182,21 +189,23 @@ class OsqpBackend(QPBackend):
             polish = not excess <= WEAKLY_ACTIVE
         try:
             result = None
+            solver = self._solver
             if self._shape == (n, m):
-                self._solver.update(Px=H[self._p_rows, self._p_cols], q=c,
-                                    Ax=np.concatenate([np.ones(n), general.ravel()])[self._a_order],
-                                    l=lo, u=hi)
-                result = self._run(polish)
+                assert solver is not None  # a shape is kept with its workspace
+                solver.update(Px=H[self._p_rows, self._p_cols], q=c,
+                              Ax=np.concatenate([np.ones(n), general.ravel()])[self._a_order],
+                              l=lo, u=hi)
+                result = self._run(solver, polish)
                 if result.info.status_val != 1:
                     result = None  # Warm-started from an unrelated problem: retry cold.
             if result is None:
                 P, A_pattern = self._pattern(n, m)
                 P.data[:] = H[self._p_rows, self._p_cols]
                 A_pattern.data[:] = np.concatenate([np.ones(n), general.ravel()])[self._a_order]
-                self._solver = self._osqp.OSQP()
-                self._solver.setup(P, c, A_pattern, lo, hi, **self.options)
+                self._solver = solver = self._osqp.OSQP()
+                solver.setup(P, c, A_pattern, lo, hi, **self.options)
                 self._shape = (n, m)
-                result = self._run(polish)
+                result = self._run(solver, polish)
         except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
             self._shape = None
             return self._finish(None, False, 0, started, f"osqp raised {error!r}",

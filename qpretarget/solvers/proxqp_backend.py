@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +16,9 @@ from .backend import (
     objective_scale,
 )
 from .registry import register_backend
+
+if TYPE_CHECKING:
+    from proxsuite import proxqp  # at run time imported in __init__, when a back-end is made
 
 
 @register_backend
@@ -46,7 +49,7 @@ class ProxqpBackend(QPBackend):
         from proxsuite import proxqp
 
         self._proxqp = proxqp
-        self._qp = None
+        self._qp: proxqp.dense.QP | None = None
         self._shape: tuple[int, int, int] | None = None
 
     def reset(self) -> None:
@@ -54,21 +57,24 @@ class ProxqpBackend(QPBackend):
         self._qp = None
         self._shape = None
 
-    def _cold_solve(self, n: int, n_eq: int, n_in: int, *problem: np.ndarray) -> None:
-        """Set a fresh workspace up, solve from a cold start, then turn warm starts on."""
+    def _cold_solve(self, n: int, n_eq: int, n_in: int, *problem: np.ndarray
+                    ) -> proxqp.dense.QP:
+        """Set a fresh workspace up, solve from a cold start, then turn warm starts on; the
+        workspace (also :attr:`_qp`)."""
         proxqp = self._proxqp
-        self._qp = proxqp.dense.QP(n, n_eq, n_in, True)
-        settings = self._qp.settings
+        self._qp = qp = proxqp.dense.QP(n, n_eq, n_in, True)
+        settings = qp.settings
         settings.eps_abs = self.options["eps_abs"]
         settings.eps_rel = self.options["eps_rel"]
         settings.max_iter = self.options["max_iter"]
         settings.verbose = False
-        self._qp.init(*problem)
-        self._qp.solve()
+        qp.init(*problem)
+        qp.solve()
         # Only now is there a previous result: asking ProxQP to warm-start from it
         # before the first solve reads uninitialised memory (a crash).
         settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._shape = (n, n_eq, n_in)
+        return qp
 
     def solve(self, H, c, lower, upper, A=None, b=None, G=None, h=None) -> QPResult:
         invalid = self._invalid(H, c, lower, upper, A, b, G, h)
@@ -89,18 +95,20 @@ class ProxqpBackend(QPBackend):
         started = time.perf_counter()
         try:
             if self._shape != (n, n_eq, n_in):
-                self._cold_solve(n, n_eq, n_in, H, c, A_, b_, C_, l_, u_, lb, ub)
+                qp = self._cold_solve(n, n_eq, n_in, H, c, A_, b_, C_, l_, u_, lb, ub)
             else:
-                self._qp.update(H, c, A_, b_, C_, l_, u_, lb, ub)
-                self._qp.solve()
-                if self._qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
-                    self._cold_solve(n, n_eq, n_in, H, c, A_, b_, C_, l_, u_, lb, ub)
+                qp = self._qp
+                assert qp is not None  # a shape is kept with its workspace
+                qp.update(H, c, A_, b_, C_, l_, u_, lb, ub)
+                qp.solve()
+                if qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+                    qp = self._cold_solve(n, n_eq, n_in, H, c, A_, b_, C_, l_, u_, lb, ub)
         except Exception as error:  # noqa: BLE001 - reported as a failed solve, not hidden
             self._shape = None
             return self._finish(None, False, 0, started, f"proxqp raised {error!r}",
                             lower, upper, A, b, G, h)
-        info = self._qp.results.info
+        info = qp.results.info
         found = info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
-        return self._finish(self._qp.results.x.copy(), found, info.iter, started,
+        return self._finish(qp.results.x.copy(), found, info.iter, started,
                             str(info.status),
                             lower, upper, A, b, G, h)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-from collections.abc import Iterator, Mapping, Sequence, Set
+from collections.abc import Iterable, Iterator, Mapping, Sequence, Set
 from typing import Any, TypeVar
 
 from ..exceptions import InvalidParameter, SolverNotInstalled
@@ -31,6 +31,8 @@ from .backend import Capabilities, QPBackend
 BACKENDS: dict[str, type[QPBackend]] = {}
 
 BackendType = TypeVar("BackendType", bound=type[QPBackend])
+#: An item of what a set operation on :class:`SolverNames` returns.
+Item = TypeVar("Item")
 
 #: The modules of our own back-ends, imported (and so registered) before the registry is
 #: first read.
@@ -302,7 +304,7 @@ class SolverNames(Sequence[str], Set[str]):
         return self._names()[index]
 
     @classmethod
-    def _from_iterable(cls, names: Any) -> frozenset[str]:
+    def _from_iterable(cls, names: Iterable[Item]) -> frozenset[Item]:
         # What the set operations (&, |, -) return: the names, not another view.
         return frozenset(names)
 

@@ -40,7 +40,7 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol, TypeGuard
 
 import mink
 import mujoco
@@ -110,8 +110,10 @@ class PostureRowWriter(RowWriter):
 
     def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
         task = self.task
-        if task.target_q is None:
+        target_q = task.target_q
+        if target_q is None:
             task.compute_error(self.configuration)  # raises mink's TargetNotSet
+            raise AssertionError("PostureTask.compute_error without a target did not raise")
         if rows is not self._slice:
             rows[:] = 0.0
             self._slice = rows
@@ -120,7 +122,7 @@ class PostureRowWriter(RowWriter):
                 rows, shape=(self.rows,), strides=(rows.strides[0] + rows.strides[1],))
         cost = task.cost
         self._diagonal[:] = cost
-        weighted = np.subtract(task.target_q, self.configuration.data.qpos, out=errors)
+        weighted = np.subtract(target_q, self.configuration.data.qpos, out=errors)
         weighted *= cost
         weighted *= task.gain
         lm_damping = task.lm_damping
@@ -167,9 +169,10 @@ class FrameRowWriter(RowWriter):
 
     def write(self, rows: np.ndarray, errors: np.ndarray) -> float:
         task = self.task
-        target = task.transform_target_to_world
-        if target is None:
+        target_pose = task.transform_target_to_world
+        if target_pose is None:
             task.compute_error(self.configuration)  # raises mink's TargetNotSet
+            raise AssertionError("FrameTask.compute_error without a target did not raise")
         operations, configuration = self._operations, self.configuration
         model, data = configuration.model, configuration.data
         frame_type = task.frame_type
@@ -177,7 +180,7 @@ class FrameRowWriter(RowWriter):
         xmat = getattr(data, FRAME_TO_XMAT_ATTR[frame_type])[frame_id]
         frame = operations.xmat_xpos_to_wxyz_xyz(
             xmat, getattr(data, FRAME_TO_POS_ATTR[frame_type])[frame_id])
-        target = target.wxyz_xyz
+        target = target_pose.wxyz_xyz
         error = operations.se3_rminus(target, frame)
         jlog = operations.se3_jlog(operations.se3_inverse_multiply(target, frame))
         jacobian = self._jacobian
@@ -193,10 +196,24 @@ class FrameRowWriter(RowWriter):
         return lm_damping * float(weighted.dot(weighted)) if lm_damping else 0.0
 
 
+class FixedRowsTask(Protocol):
+    """A ``mink.Task`` with a fixed number of rows ``k`` (``mink.Task`` declares none)."""
+
+    k: int
+
+    def compute_qp_residual(self, configuration: mink.Configuration
+                            ) -> tuple[np.ndarray, np.ndarray, float]: ...
+
+
+def _has_fixed_rows(task: Any) -> TypeGuard[FixedRowsTask]:
+    """Whether ``task`` is a ``mink.Task`` with an integer ``k``."""
+    return isinstance(task, mink.Task) and isinstance(getattr(task, "k", None), int)
+
+
 class ResidualRowWriter(RowWriter):
     """Any mink task with a fixed ``k``: its own ``compute_qp_residual`` copied in."""
 
-    def __init__(self, task: mink.Task, configuration: mink.Configuration):
+    def __init__(self, task: FixedRowsTask, configuration: mink.Configuration):
         self.tasks, self.task, self.configuration = [task], task, configuration
         self.rows = int(task.k)
 
@@ -283,7 +300,7 @@ def row_writers(tasks: Sequence[Any], configuration: mink.Configuration,
             writers.append(FrameRowWriter(task, configuration, operations))
         elif hasattr(task, "qp_rows_into") and isinstance(getattr(task, "k", None), int):
             writers.append(OwnRowsWriter(task, configuration))
-        elif isinstance(task, mink.Task) and isinstance(getattr(task, "k", None), int):
+        elif _has_fixed_rows(task):
             writers.append(ResidualRowWriter(task, configuration))
         elif isinstance(task, BaseTask):
             if dense is None:
