@@ -63,8 +63,19 @@ def sample_indices(t: np.ndarray, rate: float = ERROR_SAMPLE_RATE) -> np.ndarray
 
 
 def per_finger_errors(errors: np.ndarray) -> dict[str, np.ndarray]:
-    """Per finger, the sum of its points' errors at each sample (paper Fig. 6-7) [m]."""
-    return {finger: errors[:, list(chain)].sum(axis=1) for finger, chain in FINGER_CHAINS.items()}
+    """Per finger, the sum of its points' errors at each sample (paper Fig. 6-7) [m].
+
+    Points without a robot point (NaN errors) count for nothing; a finger none of whose
+    points has one is left out.
+
+    Example:
+        >>> errors = np.full((1, 21), 0.001); errors[:, 17:] = np.nan  # no little finger
+        >>> sorted(per_finger_errors(errors)), float(per_finger_errors(errors)["index"][0])
+        (['index', 'middle', 'ring', 'thumb'], 0.004)
+    """
+    mapped = np.any(np.isfinite(errors), axis=0) if len(errors) else np.ones(21, dtype=bool)
+    return {finger: np.nansum(errors[:, [i for i in chain if mapped[i]]], axis=1)
+            for finger, chain in FINGER_CHAINS.items() if mapped[chain[-1]]}
 
 
 @dataclass
@@ -205,15 +216,21 @@ class Summary:
 def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summary:
     """Summarise a run: the paper's errors at ``rate`` Hz, violations, lag and step times.
 
-    Only steps that had targets count toward the errors. ``final_*`` are the means over the
-    last 10 % of the samples (the converged error on a still hand).
+    Only steps that had targets count toward the errors, and only the keypoints the robot
+    has a point for (a robot whose map leaves some out reports NaN for them).
+    ``final_*`` are the means over the last 10 % of the samples (the converged error on a
+    still hand).
     """
-    valid = np.all(np.isfinite(result.desired[:, FINGER_POINT_INDICES]), axis=(1, 2))
+    mapped = (np.any(np.isfinite(result.robot_points), axis=(0, 2)) if len(result.t)
+              else np.ones(21, dtype=bool))
+    finger_points = [i for i in FINGER_POINT_INDICES if mapped[i]]
+    valid = np.all(np.isfinite(result.desired[:, finger_points]), axis=(1, 2))
     idx = sample_indices(result.t[valid], rate) if valid.any() else np.zeros(0, dtype=int)
     rows = np.nonzero(valid)[0][idx]
     errors = point_errors(result.desired[rows], result.robot_points[rows])
     fingers = per_finger_errors(errors)
-    tips, dips = list(TIP_POINTS), list(DIP_POINTS)
+    tips = [i for i in TIP_POINTS if mapped[i]]
+    dips = [i for i in DIP_POINTS if mapped[i]]
     tail = errors[-max(1, len(errors) // 10):] if len(errors) else errors
 
     def mean_mm(values: np.ndarray) -> float:
@@ -246,10 +263,10 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
         controller=str(result.settings.get("controller", "")), model=str(result.model),
         steps=int(len(result.t)), duration_s=float(result.t[-1] - result.t[0]) if len(
             result.t) else 0.0,
-        all_joints_mm=mean_mm(errors[:, FINGER_POINT_INDICES]),
+        all_joints_mm=mean_mm(errors[:, finger_points]),
         fingertips_mm=mean_mm(errors[:, tips]), dips_mm=mean_mm(errors[:, dips]),
         per_finger_mm={f: mean_mm(v) for f, v in fingers.items()},
-        final_all_joints_mm=mean_mm(tail[:, FINGER_POINT_INDICES]),
+        final_all_joints_mm=mean_mm(tail[:, finger_points]),
         final_fingertips_mm=mean_mm(tail[:, tips]),
         joint_limit_violations=violations.count, max_violation_rad=violations.max_rad,
         clamped_steps=int(stats.get("clamped_steps", 0)),

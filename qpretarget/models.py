@@ -34,7 +34,15 @@ from .exceptions import (
     ModelFileNotFound,
     ModelNotFound,
 )
-from .keypoints import FINGER_CHAINS, FINGERS, KEYPOINT_INDEX, KEYPOINT_NAMES
+from .keypoints import (
+    DIP_INDICES,
+    FINGER_CHAINS,
+    FINGERS,
+    KEYPOINT_INDEX,
+    KEYPOINT_NAMES,
+    PALM_INDICES,
+    TIP_INDICES,
+)
 
 __all__ = [
     "BUILTIN_MAPS",
@@ -57,6 +65,7 @@ BUILTIN_MODELS: dict[str, str] = {
 #: Shipped keypoint maps for external models, in ``qpretarget/maps/``.
 BUILTIN_MAPS: dict[str, str] = {
     "shadow_hand_menagerie": "shadow_hand_menagerie.json",
+    "allegro_hand_menagerie": "allegro_hand_menagerie.json",
 }
 
 #: Joints this close to a limit (as a fraction of the range) are moved inside it for the
@@ -105,8 +114,13 @@ class KeypointMap:
          "keypoints": {"wrist": {"body": "rh_palm", "offset": [0, 0, 0]},
                        "index_tip": {"site": "my_index_tip"}, ...}}
 
-    Keys may be keypoint names or indices (``"8"``); every one of the 21 keypoints must be
-    given. An entry is either ``{"site": NAME}`` or ``{"body": NAME, "offset": [x, y, z]}``.
+    Keys may be keypoint names or indices (``"8"``). A map may leave keypoints out: a robot
+    with four fingers maps no little finger, one with three links per finger no DIP. A
+    finger is driven when its tip is mapped; a keypoint without a robot point has no task,
+    and NaN where robot keypoints are reported. The hand pose is fitted on the mapped palm
+    points (the wrist and the four MCPs, :data:`~qpretarget.keypoints.PALM_INDICES`): at
+    least three that are not on one line. An entry is either ``{"site": NAME}`` or
+    ``{"body": NAME, "offset": [x, y, z]}``.
 
     Example:
         >>> kmap = KeypointMap.from_sites()
@@ -125,9 +139,21 @@ class KeypointMap:
         return cls({name: {"site": prefix + name} for name in KEYPOINT_NAMES}, hand_frame,
                    source="sites named after the keypoints")
 
+    @property
+    def mapped(self) -> tuple[str, ...]:
+        """The keypoints the map gives a robot point, in MediaPipe order.
+
+        Example:
+            >>> KeypointMap.from_dict({"keypoints": {"wrist": {"site": "w"},
+            ...                                      "8": {"site": "tip"}}}).mapped
+            ('wrist', 'index_tip')
+        """
+        return tuple(name for name in KEYPOINT_NAMES if name in self.entries)
+
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "inline") -> KeypointMap:
-        """Build a map from its JSON form, checking that all 21 keypoints are given."""
+        """Build a map from its JSON form, checking each entry and that at least one
+        fingertip is mapped."""
         if "keypoints" not in data:
             raise InvalidKeypointMap(
                 f"Keypoint map {source} has no 'keypoints' entry; see the JSON form in "
@@ -148,12 +174,10 @@ class KeypointMap:
                     f"{{'body': NAME, 'offset': [x, y, z]}}, got {spec!r}."
                 )
             entries[name] = dict(spec)
-        missing = [name for name in KEYPOINT_NAMES if name not in entries]
-        if missing:
+        if not any(f"{finger}_tip" in entries for finger in FINGERS):
             raise InvalidKeypointMap(
-                f"Keypoint map {source} leaves out {', '.join(missing)}; all 21 keypoints "
-                "need a robot point."
-            )
+                f"Keypoint map {source} maps no fingertip ({', '.join(f'{f}_tip' for f in FINGERS)}"
+                "); a finger is driven through its tip, so map at least one.")
         return cls(entries, data.get("hand_frame"), source, data.get("description", ""))
 
     @classmethod
@@ -212,14 +236,23 @@ def _resolve_entry(model: mujoco.MjModel, name: str, spec: Mapping[str, Any],
 class RobotModel:
     """A compiled MuJoCo model with its keypoint map and the structure derived from it.
 
+    The robot is described by its map, not by a five-finger constant: :attr:`fingers` are
+    the human fingers whose tip the map gives a robot point, and each finger's points, joints
+    and tasks come from what is mapped (:attr:`mapped`).
+
     Attributes:
         name: Built-in name or the MJCF path it was loaded from.
         model: The compiled ``mujoco.MjModel``.
         keypoint_map: The map it was built with.
-        sites: Per keypoint (MediaPipe order), its :class:`KeypointSite`.
+        sites: Per keypoint (MediaPipe order), its :class:`KeypointSite`, or None where the
+            map gives none.
+        mapped: Per keypoint, whether it has a robot point (21,) bool.
+        fingers: The driven fingers (their tip is mapped), in
+            :data:`~qpretarget.keypoints.FINGERS` order.
         hand_body: Name of the hand-frame body (the palm).
         joint_names: Names of the 1-DoF joints, in qpos order.
-        finger_qpos / finger_dofs: Per finger, qpos / dof indices of its joints, palm outward.
+        finger_qpos / finger_dofs: Per driven finger, qpos / dof indices of its joints, palm
+            outward.
         arm_qpos / arm_dofs: qpos / dof indices of the joints between world and palm.
         lower / upper: Joint limits per qpos entry [rad or m] (±inf where unlimited).
         xml_path: The MJCF file, when loaded from one.
@@ -247,27 +280,38 @@ class RobotModel:
                     "hinge or slide; qpretarget supports 1-DoF joints only. Weld the base "
                     "(remove free and ball joints) and load again.")
         source = self.keypoint_map.source
-        self.sites = [_resolve_entry(model, n, self.keypoint_map.entries[n], source)
+        entries = self.keypoint_map.entries
+        self.sites = [_resolve_entry(model, n, entries[n], source) if n in entries else None
                       for n in KEYPOINT_NAMES]
-        self.hand_body = self.keypoint_map.hand_frame or self.sites[0].body
+        self.mapped = np.array([site is not None for site in self.sites])
+        first = next(site for site in self.sites if site is not None)
+        self.hand_body = self.keypoint_map.hand_frame or (
+            self.sites[0].body if self.sites[0] is not None else first.body)
         self.hand_body_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.hand_body)
         if self.hand_body_id < 0:
             raise InvalidKeypointMap(
                 f"The hand frame {self.hand_body!r} ({source}) is not a body of the model.",
                 missing=self.hand_body,
                 available=_names(model, mujoco.mjtObj.mjOBJ_BODY, model.nbody))
+        # An unmapped keypoint sits at the hand frame's origin for the arithmetic, and is
+        # reported as NaN (keypoint_positions).
         self.keypoint_body_ids = np.array(
-            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, s.body) for s in self.sites])
-        self.keypoint_offsets = np.array([s.offset for s in self.sites])
+            [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, s.body) if s is not None
+             else self.hand_body_id for s in self.sites])
+        self.keypoint_offsets = np.array([s.offset if s is not None else np.zeros(3)
+                                          for s in self.sites])
+        self._unmapped = np.flatnonzero(~self.mapped)
         self.joint_names = _names(model, mujoco.mjtObj.mjOBJ_JOINT, model.njnt)
         self.arm_qpos = self._chain_joints(0, self.hand_body_id, include_last=True)
+        self.fingers = tuple(f for f in FINGERS if self.mapped[FINGER_CHAINS[f][-1]])
         self.finger_qpos = {}
-        for finger in FINGERS:
-            tip_body = int(self.keypoint_body_ids[FINGER_CHAINS[finger][-1]])
+        for finger in self.fingers:
+            tip = FINGER_CHAINS[finger][-1]
+            tip_body = int(self.keypoint_body_ids[tip])
             joints = self._chain_joints(self.hand_body_id, tip_body, include_last=True)
             if joints.size == 0:
                 raise InvalidKeypointMap(
-                    f"The {finger} tip sits on body {self.sites[FINGER_CHAINS[finger][-1]].body!r},"
+                    f"The {finger} tip sits on body {self.sites[tip].body!r},"  # type: ignore[union-attr]
                     f" which no joint separates from the hand frame {self.hand_body!r}. Check "
                     "that the tip is mapped to the distal body and the hand frame to the palm.")
             self.finger_qpos[finger] = joints
@@ -302,6 +346,46 @@ class RobotModel:
         """Number of configuration coordinates."""
         return int(self.model.nq)
 
+    def finger_points(self, finger: str) -> tuple[int, ...]:
+        """The mapped keypoints of a finger's chain, base to tip (MediaPipe indices).
+
+        Example:
+            >>> load_model("shadow_hand").finger_points("index")
+            (5, 6, 7, 8)
+        """
+        return tuple(i for i in FINGER_CHAINS[finger] if self.mapped[i])
+
+    @property
+    def tip_points(self) -> tuple[int, ...]:
+        """The fingertips of the driven fingers, in finger order.
+
+        Example:
+            >>> load_model("shadow_hand").tip_points
+            (4, 8, 12, 16, 20)
+        """
+        return tuple(TIP_INDICES[f] for f in self.fingers)
+
+    @property
+    def dip_points(self) -> tuple[int, ...]:
+        """The mapped DIP joints (thumb: IP) of the driven fingers, in finger order.
+
+        Example:
+            >>> load_model("shadow_hand").dip_points
+            (3, 7, 11, 15, 19)
+        """
+        return tuple(DIP_INDICES[f] for f in self.fingers if self.mapped[DIP_INDICES[f]])
+
+    @property
+    def palm_points(self) -> tuple[int, ...]:
+        """The mapped points of :data:`~qpretarget.keypoints.PALM_INDICES`, which the hand
+        pose is fitted on.
+
+        Example:
+            >>> load_model("shadow_hand").palm_points
+            (0, 5, 9, 13, 17)
+        """
+        return tuple(i for i in PALM_INDICES if self.mapped[i])
+
     @property
     def has_equalities(self) -> bool:
         """Whether the model has equality constraints (kinematics then needs
@@ -321,7 +405,7 @@ class RobotModel:
             >>> len(load_model("shadow_hand").finger_joint_columns)
             22
         """
-        return np.sort(np.concatenate([self.finger_qpos[f] for f in FINGERS]))
+        return np.sort(np.concatenate([self.finger_qpos[f] for f in self.fingers]))
 
     @property
     def has_arm(self) -> bool:
@@ -350,10 +434,13 @@ class RobotModel:
         mujoco.mj_comPos(self.model, data)
 
     def keypoint_positions(self, data: mujoco.MjData) -> np.ndarray:
-        """World positions of the 21 robot keypoints, shape (21, 3) [m], after forward()."""
+        """World positions of the 21 robot keypoints, shape (21, 3) [m], after forward();
+        NaN where the map gives a keypoint no robot point."""
         ids = self.keypoint_body_ids
-        return data.xpos[ids] + np.einsum("kij,kj->ki", data.xmat[ids].reshape(-1, 3, 3),
-                                          self.keypoint_offsets)
+        points = data.xpos[ids] + np.einsum("kij,kj->ki", data.xmat[ids].reshape(-1, 3, 3),
+                                            self.keypoint_offsets)
+        points[self._unmapped] = np.nan
+        return points
 
     def keypoint_jacobian(self, data: mujoco.MjData, index: int,
                           out: np.ndarray | None = None) -> np.ndarray:

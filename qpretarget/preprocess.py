@@ -16,9 +16,17 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from .exceptions import BadReading, DegeneratePointSet, InvalidParameter, SkippedReadingWarning
+from .exceptions import (
+    BadReading,
+    DegeneratePointSet,
+    InvalidKeypointMap,
+    InvalidParameter,
+    SkippedReadingWarning,
+)
 from .filters import ArrayFilter, PoseFilter, PoseLowPassFilter, filter_name, make_filter
 from .keypoints import (
+    FINGER_CHAINS,
+    KEYPOINT_NAMES,
     MAX_HAND_SPAN_M,
     MIN_HAND_SPAN_M,
     MIRROR,
@@ -103,6 +111,26 @@ def _build_keypoint_filter(keypoint_filter: str | ArrayFilter | None, alpha: flo
         return make_filter(keypoint_filter, **params)
     except TypeError as error:
         raise InvalidParameter(f"Bad filter_params for {keypoint_filter!r}: {error}.") from None
+
+
+def _check_palm_points(robot: RobotModel, palm_reference: np.ndarray) -> None:
+    """Refuse a robot whose mapped palm points cannot fix the hand pose (fewer than three,
+    or all on one line), naming the points to add."""
+    missing = [KEYPOINT_NAMES[i] for i in PALM_INDICES if not robot.mapped[i]]
+    advice = (f"Map {' or '.join(missing)} too (a site, or a body and an offset on the palm) "
+              if missing else "Map palm points that are not on one line ")
+    if len(palm_reference) < 3:
+        raise InvalidKeypointMap(
+            f"{robot.name}'s keypoint map gives {len(palm_reference)} of the palm points "
+            f"({', '.join(KEYPOINT_NAMES[i] for i in PALM_INDICES)}); the hand pose is "
+            f"fitted on at least three. {advice}in the keypoint map.")
+    try:
+        umeyama(palm_reference, palm_reference)
+    except DegeneratePointSet:
+        raise InvalidKeypointMap(
+            f"{robot.name}'s mapped palm points "
+            f"({', '.join(KEYPOINT_NAMES[i] for i in robot.palm_points)}) lie on one line, so "
+            f"they cannot fix the hand's rotation. {advice}in the keypoint map.") from None
 
 
 def arm_reach(robot: RobotModel) -> tuple[np.ndarray, float] | None:
@@ -242,19 +270,26 @@ class Preprocessor:
                                                       filter_params)
         self.pose_filter: PoseFilter = PoseLowPassFilter(self.pose_alpha)
         self.reference_points = robot.hand_frame_keypoints()
-        self.palm_reference = self.reference_points[list(PALM_INDICES)]
-        # The robot's palm points, checked once here rather than in every reading's fit.
-        umeyama(self.palm_reference, self.palm_reference)
-        # Anchors and palm points from the same pose: the little MCP moves with LFJ5.
-        self.scaler = FingerScaler.from_robot_points(self.reference_points)
+        # The hand pose is fitted on the palm points the robot's map gives (at least three,
+        # not on one line), checked once here rather than in every reading's fit.
+        self._palm_rows = list(robot.palm_points)
+        self.palm_reference = self.reference_points[self._palm_rows]
+        _check_palm_points(robot, self.palm_reference)
+        # Anchors and palm points from the same pose: the little MCP moves with LFJ5. A
+        # finger is scaled along its mapped points when its base (MCP; thumb CMC) is one.
+        chains = {f: robot.finger_points(f) for f in robot.fingers}
+        chains = {f: chain for f, chain in chains.items()
+                  if len(chain) >= 2 and chain[0] == FINGER_CHAINS[f][0]}
+        # (The points left out are NaN and read by no chain.)
+        self.scaler = FingerScaler.from_robot_points(np.nan_to_num(self.reference_points),
+                                                     tuple(chains), chains=chains)
         self._fixed_hpe_to_world = hpe_to_world
         self.hpe_to_world = hpe_to_world
         self.home_palm_pose = robot.home_hand_pose()
         self.hand = hand
         self.strict = bool(strict)
         self.reach = arm_reach(robot) if check_reach else None
-        self._palm_rows = list(PALM_INDICES)
-        self._hand_rows = list(HANDEDNESS_INDICES)
+        self._hand_rows = [i for i in HANDEDNESS_INDICES if robot.mapped[i]]
         self._hand_reference = self.reference_points[self._hand_rows]
         self._hand_reference_centred = self._hand_reference - self._hand_reference.mean(axis=0)
         self.reset()

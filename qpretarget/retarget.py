@@ -28,7 +28,7 @@ from .control.base import Controller
 from .control.qp_controller import QPController
 from .exceptions import BadReading, InvalidParameter, RunTooLarge
 from .filters import ArrayFilter, LinearQuaternionPoseFilter
-from .keypoints import NUM_KEYPOINTS, TIP_POINTS, as_float_array, check_sequence
+from .keypoints import NUM_KEYPOINTS, as_float_array, check_sequence
 from .models import KeypointMap, RobotModel, load_model
 from .preprocess import Preprocessor
 from .results import RetargetResult
@@ -253,10 +253,10 @@ class Retargeter:
         self.robot.forward(self._data, self.q if q is None else q)
         return self.robot.keypoint_positions(self._data)
 
-    def tracking_error(self, keypoints: Sequence[int] = TIP_POINTS) -> float:
-        """Mean distance [m] of the robot's ``keypoints`` (default: the fingertips) at the
-        current configuration from their current targets, in the frame the controller
-        tracks them in; NaN before the first reading.
+    def tracking_error(self, keypoints: Sequence[int] | None = None) -> float:
+        """Mean distance [m] of the robot's ``keypoints`` (default: the fingertips of its
+        driven fingers) at the current configuration from their current targets, in the
+        frame the controller tracks them in; NaN before the first reading.
 
         Example:
             >>> from qpretarget.synth import HumanHand, fist
@@ -270,7 +270,7 @@ class Retargeter:
         """
         if self.targets is None:
             return float("nan")
-        points = list(keypoints)
+        points = list(self.robot.tip_points if keypoints is None else keypoints)
         reached = self.controller.reached_points(self.q)[points]
         return float(np.mean(np.linalg.norm(reached - self.targets.hand_points[points],
                                             axis=-1)))
@@ -397,7 +397,8 @@ class Retargeter:
                 targets_log[k, tracked] = desired_log[k, tracked]
                 if self.preprocessor.last_unfiltered is not None:
                     unfiltered_log[k] = origin + self.preprocessor.last_unfiltered @ axes.T
-        site_names = [site.site or f"{site.body}+{np.round(site.offset, 5).tolist()}"
+        site_names = ["" if site is None else
+                      site.site or f"{site.body}+{np.round(site.offset, 5).tolist()}"
                       for site in self.robot.sites]
         stats = self.preprocessor.stats
         skipped = dict(stats.skipped)

@@ -17,6 +17,7 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -31,6 +32,17 @@ __all__ = [
 
 #: A human segment shorter than this [m] has no usable direction (coincident points).
 MIN_SEGMENT_LENGTH = 1e-9
+
+
+@dataclass(frozen=True)
+class _ChainGroup:
+    """The scaled fingers whose chains have one length, as arrays (one row a finger)."""
+
+    fingers: tuple[str, ...]
+    chains: np.ndarray      # (F, S + 1) keypoint indices
+    anchors: np.ndarray     # (F, 3) [m]
+    lengths: np.ndarray     # (F, S) [m]
+    directions: np.ndarray  # (F, S, 3) unit vectors
 
 
 def _frame(points: ArrayLike, what: str) -> np.ndarray:
@@ -69,6 +81,11 @@ class FingerScaler:
     produces for occluded joints) has no direction; it takes the robot's reference
     direction for that segment instead, so the output is always finite.
 
+    A robot whose map leaves points of a chain out (three links to a finger, no DIP) gives
+    the chain of its mapped points (``chains``): a segment then joins two mapped points
+    across the ones left out, with the human vector between the same two keypoints.
+    Chains of different lengths are scaled side by side, grouped by length.
+
     Args:
         anchors: Robot anchor positions in the hand frame [m]: a mapping finger ->
             (3,), or the robot's 21 keypoints (21, 3), whose chain starts are taken.
@@ -78,6 +95,9 @@ class FingerScaler:
             zero-length human segments (normalised here). Default: the direction from the
             hand-frame origin to the finger's anchor, i.e. the finger held straight out.
         min_segment_length: Human segments shorter than this [m] use the reference direction.
+        chains: Mapping finger -> its chain's keypoint indices, base first (default
+            :data:`~qpretarget.keypoints.FINGER_CHAINS`); a chain of ``n`` points takes
+            ``n - 1`` link lengths.
 
     Raises:
         InvalidParameter: Unknown finger names, wrong counts, non-positive lengths, or a
@@ -94,7 +114,8 @@ class FingerScaler:
     def __init__(self, anchors: Mapping[str, ArrayLike] | ArrayLike,
                  link_lengths: Mapping[str, Sequence[float]],
                  reference_directions: Mapping[str, ArrayLike] | None = None,
-                 min_segment_length: float = MIN_SEGMENT_LENGTH) -> None:
+                 min_segment_length: float = MIN_SEGMENT_LENGTH,
+                 chains: Mapping[str, Sequence[int]] | None = None) -> None:
         fingers = tuple(f for f in FINGERS if f in link_lengths)
         unknown = sorted(set(link_lengths) - set(FINGER_CHAINS))
         if unknown or not fingers:
@@ -106,16 +127,20 @@ class FingerScaler:
             raise InvalidParameter(
                 f"min_segment_length must be finite and > 0 [m], got {min_segment_length}."
             )
+        finger_chains = {f: tuple(int(i) for i in (chains or FINGER_CHAINS)[f])
+                         for f in fingers}
+        for finger, chain in finger_chains.items():
+            if len(chain) < 2 or any(not 0 <= i < NUM_KEYPOINTS for i in chain):
+                raise InvalidParameter(
+                    f"The {finger}'s chain must list at least two keypoint indices (its base "
+                    f"and its tip), got {chain}.")
         if not isinstance(anchors, Mapping):
             robot = _frame(anchors, "robot anchor points")
-            anchors = {f: robot[FINGER_CHAINS[f][0]] for f in fingers}
-        chains = [FINGER_CHAINS[f] for f in fingers]
-        if len({len(chain) for chain in chains}) != 1:
-            raise InvalidParameter("All scaled finger chains must have the same length.")
-        segments = len(chains[0]) - 1
+            anchors = {f: robot[finger_chains[f][0]] for f in fingers}
 
         anchor_rows, length_rows, direction_rows = [], [], []
         for finger in fingers:
+            segments = len(finger_chains[finger]) - 1
             if finger not in anchors:
                 raise InvalidParameter(f"No robot anchor given for finger {finger!r}.")
             anchor = np.asarray(anchors[finger], dtype=float).reshape(-1)
@@ -145,14 +170,23 @@ class FingerScaler:
 
         self.min_segment_length = float(min_segment_length)
         self._fingers = fingers
-        self._chains = np.array(chains, dtype=int)  # (F, segments + 1)
-        self._anchors = np.array(anchor_rows)  # (F, 3)
-        self._lengths = np.array(length_rows)  # (F, segments)
-        self._directions = np.array(direction_rows)  # (F, segments, 3)
+        self._chains_by_finger = finger_chains
+        # Fingers grouped by chain length, so that each group is scaled in one pass: the
+        # rows of each group's arrays follow `fingers`' order.
+        self._groups: list[_ChainGroup] = []
+        for size in sorted({len(chain) for chain in finger_chains.values()}):
+            rows = [k for k, f in enumerate(fingers) if len(finger_chains[f]) == size]
+            self._groups.append(_ChainGroup(
+                tuple(fingers[k] for k in rows),
+                np.array([finger_chains[fingers[k]] for k in rows], dtype=int),
+                np.array([anchor_rows[k] for k in rows]),
+                np.array([length_rows[k] for k in rows]),
+                np.array([direction_rows[k] for k in rows])))
 
     @classmethod
     def from_robot_points(cls, robot_points: ArrayLike, fingers: Sequence[str] = FINGERS,
-                          min_segment_length: float = MIN_SEGMENT_LENGTH) -> FingerScaler:
+                          min_segment_length: float = MIN_SEGMENT_LENGTH,
+                          chains: Mapping[str, Sequence[int]] | None = None) -> FingerScaler:
         """Build the scaler from the robot's 21 keypoints in the hand frame.
 
         The link lengths are the distances between consecutive robot points of each chain,
@@ -164,6 +198,8 @@ class FingerScaler:
             robot_points: Robot keypoints (21, 3) in the hand frame [m].
             fingers: The fingers to scale (default: all five).
             min_segment_length: See :class:`FingerScaler`.
+            chains: Each finger's chain of (mapped) keypoints, base first (default
+                :data:`~qpretarget.keypoints.FINGER_CHAINS`).
 
         Raises:
             InvalidParameter: Two consecutive robot points of a chain coincide.
@@ -181,7 +217,7 @@ class FingerScaler:
                 raise InvalidParameter(
                     f"Unknown finger {finger!r}; choose among {', '.join(FINGERS)}."
                 )
-            chain = robot[list(FINGER_CHAINS[finger])]
+            chain = robot[list((chains or FINGER_CHAINS)[finger])]
             segments = np.diff(chain, axis=0)
             norms = np.linalg.norm(segments, axis=-1)
             if np.any(norms <= min_segment_length):
@@ -193,7 +229,7 @@ class FingerScaler:
             anchors[finger] = chain[0]
             lengths[finger] = tuple(float(v) for v in norms)
             directions[finger] = segments / norms[:, None]
-        return cls(anchors, lengths, directions, min_segment_length)
+        return cls(anchors, lengths, directions, min_segment_length, chains)
 
     @property
     def fingers(self) -> tuple[str, ...]:
@@ -201,23 +237,32 @@ class FingerScaler:
         return self._fingers
 
     @property
+    def chains(self) -> dict[str, tuple[int, ...]]:
+        """Each scaled finger's chain of keypoints, base first."""
+        return dict(self._chains_by_finger)
+
+    def _rows(self) -> list[tuple[str, _ChainGroup, int]]:
+        rows = {f: (group, k) for group in self._groups for k, f in enumerate(group.fingers)}
+        return [(f, *rows[f]) for f in self._fingers]
+
+    @property
     def anchors(self) -> dict[str, np.ndarray]:
         """Robot anchor position of each finger in the hand frame (3,) [m] (copies)."""
-        return {f: self._anchors[k].copy() for k, f in enumerate(self._fingers)}
+        return {f: group.anchors[k].copy() for f, group, k in self._rows()}
 
     @property
     def link_lengths(self) -> dict[str, tuple[float, ...]]:
         """Robot link lengths :math:`d_i` of each finger [m]."""
-        return {f: tuple(float(v) for v in self._lengths[k])
-                for k, f in enumerate(self._fingers)}
+        return {f: tuple(float(v) for v in group.lengths[k]) for f, group, k in self._rows()}
 
     @property
     def reference_directions(self) -> dict[str, np.ndarray]:
         """Unit directions used for zero-length human segments, (n_segments, 3) per finger."""
-        return {f: self._directions[k].copy() for k, f in enumerate(self._fingers)}
+        return {f: group.directions[k].copy() for f, group, k in self._rows()}
 
-    def _human_segments(self, human: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        segments = human[self._chains[:, 1:]] - human[self._chains[:, :-1]]  # (F, S, 3)
+    @staticmethod
+    def _human_segments(human: np.ndarray, chains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        segments = human[chains[:, 1:]] - human[chains[:, :-1]]  # (F, S, 3)
         return segments, np.linalg.norm(segments, axis=-1)
 
     def scale(self, human_points: ArrayLike) -> np.ndarray:
@@ -235,19 +280,20 @@ class FingerScaler:
             NonFiniteInput: A point holds NaN or infinity.
         """
         human = _frame(human_points, "human points")
-        segments, norms = self._human_segments(human)
-        usable = norms > self.min_segment_length
-        safe_norms = np.where(usable, norms, 1.0)  # never divide by a zero length
-        directions = np.where(usable[..., None], segments / safe_norms[..., None],
-                              self._directions)
-        steps = directions * self._lengths[..., None]
         out = human.copy()
-        point = self._anchors.copy()
-        out[self._chains[:, 0]] = point
-        # Eq. 8 chains each point to the previously *scaled* one, so go segment by segment.
-        for k in range(steps.shape[1]):
-            point += steps[:, k]
-            out[self._chains[:, k + 1]] = point
+        for group in self._groups:
+            segments, norms = self._human_segments(human, group.chains)
+            usable = norms > self.min_segment_length
+            safe_norms = np.where(usable, norms, 1.0)  # never divide by a zero length
+            directions = np.where(usable[..., None], segments / safe_norms[..., None],
+                                  group.directions)
+            steps = directions * group.lengths[..., None]
+            point = group.anchors.copy()
+            out[group.chains[:, 0]] = point
+            # Eq. 8 chains each point to the previously *scaled* one: segment by segment.
+            for k in range(steps.shape[1]):
+                point += steps[:, k]
+                out[group.chains[:, k + 1]] = point
         return out
 
     def scale_factors(self, human_points: ArrayLike) -> dict[str, np.ndarray]:
@@ -262,7 +308,10 @@ class FingerScaler:
             array([2., 2., 2.])
         """
         human = _frame(human_points, "human points")
-        _, norms = self._human_segments(human)
-        with np.errstate(divide="ignore"):
-            ratios = self._lengths / norms
-        return {f: ratios[k] for k, f in enumerate(self._fingers)}
+        factors = {}
+        for group in self._groups:
+            _, norms = self._human_segments(human, group.chains)
+            with np.errstate(divide="ignore"):
+                ratios = group.lengths / norms
+            factors.update({f: ratios[k] for k, f in enumerate(group.fingers)})
+        return {f: factors[f] for f in self._fingers}

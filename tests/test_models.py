@@ -101,11 +101,14 @@ def test_missing_site_is_named_with_what_exists(tmp_path):
         load_model(path, keypoint_map=bad)
 
 
-def test_map_leaving_out_keypoints_is_refused():
+def test_a_map_may_leave_keypoints_out_but_must_map_a_fingertip():
     data = _finger_map()
     del data["keypoints"]["little_tip"]
-    with pytest.raises(InvalidKeypointMap, match="little_tip"):
-        KeypointMap.from_dict(data)
+    assert "little_tip" not in KeypointMap.from_dict(data).mapped
+    no_tips = {"keypoints": {name: spec for name, spec in _finger_map()["keypoints"].items()
+                             if not name.endswith("_tip")}}
+    with pytest.raises(InvalidKeypointMap, match="maps no fingertip"):
+        KeypointMap.from_dict(no_tips)
 
 
 def test_map_with_unknown_keypoint_lists_valid_ones():

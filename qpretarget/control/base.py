@@ -18,7 +18,6 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from ..exceptions import InvalidParameter, UnknownController
-from ..keypoints import TIP_AND_DIP_POINTS
 from ..models import RobotModel
 from ..settings import Config
 from ..targets import Targets
@@ -212,8 +211,9 @@ class Controller(abc.ABC):
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
-        """Keypoint indices (MediaPipe order) whose targets this controller drives."""
-        return TIP_AND_DIP_POINTS
+        """Keypoint indices (MediaPipe order) whose targets this controller drives: by
+        default the robot's mapped fingertips and DIPs."""
+        return self.robot.tip_points + self.robot.dip_points
 
     #: Where the finger-point targets (given in the hand frame) are anchored: ``"hand"``,
     #: the palm where it is now (the arm and wrist cannot move a finger point relative to

@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 import mink
 import numpy as np
 
-from ..keypoints import FINGERS, TIP_AND_DIP_POINTS, TIP_POINTS
+from ..keypoints import DIP_INDICES
 from ..models import RobotModel
 from ..settings import Choice, Config, Flag, Number, setting
 from ..targets import Targets
@@ -242,9 +242,12 @@ class CLIKController(Controller):
         self.configuration = mink.Configuration(model)
         self.data = self.configuration.data
         #: The point tasks whose errors and Jacobians the law uses (hand frame).
-        self.tip_tasks = [FingertipTask(robot, finger) for finger in FINGERS]
-        self.dip_tasks = ([DipTask(robot, finger) for finger in FINGERS] if self.uses_dip
-                          else [])
+        # The robot's driven fingers; a finger whose DIP the map leaves out has its tip task
+        # alone (in every mode).
+        with_dip = [f for f in robot.fingers if robot.mapped[DIP_INDICES[f]]] \
+            if self.uses_dip else []
+        self.tip_tasks = [FingertipTask(robot, finger) for finger in robot.fingers]
+        self.dip_tasks = [DipTask(robot, finger) for finger in with_dip]
         self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         #: The palm pose task of the arm.
         self.palm_task = PalmPoseTask(robot)
@@ -256,8 +259,9 @@ class CLIKController(Controller):
         #: Joint-limit weights of the last step [-].
         self.last_weights = np.ones(model.nv)
         tips = len(self.tip_tasks)
-        self._fingers = [(robot.finger_dofs[f], k, tips + k if self.uses_dip else None)
-                         for k, f in enumerate(FINGERS)]
+        self._fingers = [(robot.finger_dofs[f], k,
+                          tips + with_dip.index(f) if f in with_dip else None)
+                         for k, f in enumerate(robot.fingers)]
         self._tracked = np.array(self.tracked_points)
         self._target_rows = np.zeros((len(self.point_tasks), 3))
         #: Feed-forward target velocity of each tracked point, hand frame [m/s] (item 13).
@@ -273,8 +277,8 @@ class CLIKController(Controller):
 
     @property
     def tracked_points(self) -> tuple[int, ...]:
-        """Fingertips, then (unless single-task) the DIP joints, in finger order."""
-        return TIP_AND_DIP_POINTS if self.uses_dip else TIP_POINTS
+        """Fingertips, then (unless single-task) the mapped DIP joints, in finger order."""
+        return tuple(task.keypoint for task in self.point_tasks)
 
     def reset(self, q: np.ndarray) -> None:
         """Forget the previous joint-limit state, velocity and readings (a first call)."""
@@ -462,8 +466,10 @@ class AugmentedTaskCLIK(CLIKController):
     name = "clik-augmented"
 
     def finger_tasks(self, tip: Task, dip: Task | None) -> list[Task]:
-        """One task: the tip and DIP rows stacked."""
-        assert dip is not None
+        """One task: the tip and DIP rows stacked (the tip alone for a finger without a
+        mapped DIP)."""
+        if dip is None:
+            return [tip]
         return [(np.vstack((tip[0], dip[0])), np.concatenate((tip[1], dip[1])))]
 
 
@@ -493,6 +499,5 @@ class PrioritizedTaskCLIK(CLIKController):
     name = "clik-prioritized"
 
     def finger_tasks(self, tip: Task, dip: Task | None) -> list[Task]:
-        """The tip task first, the DIP task second."""
-        assert dip is not None
-        return [tip, dip]
+        """The tip task first, the DIP task second (the tip alone without a mapped DIP)."""
+        return [tip] if dip is None else [tip, dip]

@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidParameter, SolverNotInstalled
-from ..keypoints import FINGERS, KEYPOINT_NAMES
+from ..keypoints import DIP_INDICES, KEYPOINT_NAMES
 from ..models import RobotModel
 from ..settings import (
     Check,
@@ -355,10 +355,13 @@ class QPController(Controller):
         gain, lm_damping, frame = config.gain, config.lm_damping, self.point_frame
         model = robot.model
         self.configuration = mink.Configuration(model)
+        # The robot's driven fingers, and the DIPs its map gives a point.
         self.tip_tasks = [FingertipTask(robot, f, cost=config.tip_cost, gain=gain,
-                                        lm_damping=lm_damping, frame=frame) for f in FINGERS]
+                                        lm_damping=lm_damping, frame=frame)
+                          for f in robot.fingers]
         self.dip_tasks = ([DipTask(robot, f, cost=config.dip_cost, gain=gain,
-                                   lm_damping=lm_damping, frame=frame) for f in FINGERS]
+                                   lm_damping=lm_damping, frame=frame)
+                           for f in robot.fingers if robot.mapped[DIP_INDICES[f]]]
                           if config.dip_cost > 0 else [])
         self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         self._points = np.array([task.keypoint for task in self.point_tasks], dtype=int)

@@ -10,7 +10,6 @@ import numpy as np
 from mink import CollisionAvoidanceLimit, Configuration, Constraint
 
 from ..exceptions import InvalidParameter, NoCollisionPairs, UnknownFinger
-from ..keypoints import FINGERS
 from ..models import RobotModel
 
 
@@ -38,7 +37,7 @@ def finger_geoms(robot: RobotModel, finger: str) -> list[int]:
     both zero (visual meshes) never collide with anything and are left out.
     """
     if finger not in robot.finger_qpos:
-        raise UnknownFinger(finger, FINGERS)
+        raise UnknownFinger(finger, robot.fingers)
     model = robot.model
     root = int(model.jnt_bodyid[robot.finger_qpos[finger][0]])
     bodies = _subtree(model, root)
@@ -62,7 +61,7 @@ def finger_collision_pairs(
 
     Args:
         robot: Robot model (its ``finger_qpos`` defines the fingers).
-        fingers: Fingers to include (default: all five).
+        fingers: Fingers to include (default: the robot's driven fingers).
 
     Returns:
         A list of ``(geoms_a, geoms_b)`` with geom ids of two different fingers.
@@ -73,10 +72,10 @@ def finger_collision_pairs(
         >>> len(pairs)
         10
     """
-    names = list(FINGERS if fingers is None else fingers)
+    names = list(robot.fingers if fingers is None else fingers)
     for finger in names:
-        if finger not in FINGERS:
-            raise UnknownFinger(finger, FINGERS)
+        if finger not in robot.fingers:
+            raise UnknownFinger(finger, robot.fingers)
     model = robot.model
     groups = {finger: finger_geoms(robot, finger) for finger in names}
     pairs: list[tuple[list[int], list[int]]] = []
@@ -180,7 +179,7 @@ class FingerCollisionLimit(CollisionAvoidanceLimit):
                 f"({collision_detection_distance} <= {minimum_distance_from_collisions} m); "
                 "otherwise pairs inside the margin are never seen.")
         self.robot = robot
-        self.fingers = tuple(FINGERS if fingers is None else fingers)
+        self.fingers = tuple(robot.fingers if fingers is None else fingers)
         self.step_bound = step_bound
         self.recover = recover
         self.collision_pairs = finger_collision_pairs(robot, self.fingers)

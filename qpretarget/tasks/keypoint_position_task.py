@@ -13,6 +13,7 @@ from mink import Configuration, Task
 
 from ..exceptions import (
     InvalidParameter,
+    InvalidTaskDefinition,
     TargetNotSet,
     UnknownFinger,
     UnknownKeypoint,
@@ -289,6 +290,11 @@ class KeypointPositionTask(Task):
         self.robot = robot
         self.keypoint = resolve_keypoint(keypoint)
         self.keypoint_name = KEYPOINT_NAMES[self.keypoint]
+        if not robot.mapped[self.keypoint]:
+            raise InvalidTaskDefinition(
+                f"{robot.name}'s keypoint map gives {self.keypoint_name} no robot point, so "
+                f"it cannot be a task; map it (a site, or a body and an offset) or track the "
+                f"robot's mapped points ({', '.join(robot.keypoint_map.mapped)}).")
         self._frame = frame
         self.body_id = int(robot.keypoint_body_ids[self.keypoint])
         self.offset = np.array(robot.keypoint_offsets[self.keypoint], dtype=float)
