@@ -207,6 +207,9 @@ class Summary:
     step_p99_us: float
     readings_used: int
     readings_skipped: int
+    coupling_residual_rad: float = 0.0
+    """The largest residual of the model's coupled joints (joint equalities, URDF mimic
+    joints) over the run [rad or m]; 0 for a model without them."""
 
     def as_dict(self) -> dict:
         """The summary as a plain dict (for JSON)."""
@@ -281,6 +284,8 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
         # counted only non-finite readings.
         readings_skipped=int(result.settings.get(
             "readings_skipped", result.settings.get("readings_skipped_non_finite", 0))),
+        coupling_residual_rad=float(np.max(result.extra["coupling_residual"], initial=0.0))
+        if "coupling_residual" in result.extra else 0.0,
     )
 
 
@@ -301,6 +306,9 @@ def format_summary(summary: Summary) -> str:
         + (f", failed solves {summary.failed_solves} (held), projected solves "
            f"{summary.projected_solves}" if summary.failed_solves is not None else ""),
     ]
+    if summary.coupling_residual_rad:
+        lines.append("  coupled joints         largest residual "
+                     f"{summary.coupling_residual_rad:.2e}")
     if np.isfinite(summary.palm_position_mm):
         lines.append(f"  palm (arm) error       position {summary.palm_position_mm:7.2f} mm   "
                      f"orientation {summary.palm_rotation_deg:.2f} deg")

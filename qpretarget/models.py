@@ -48,6 +48,7 @@ __all__ = [
     "BUILTIN_MAPS",
     "BUILTIN_MODELS",
     "INITIAL_LIMIT_MARGIN",
+    "JointCoupling",
     "KeypointMap",
     "KeypointSite",
     "RobotModel",
@@ -232,6 +233,54 @@ def _resolve_entry(model: mujoco.MjModel, name: str, spec: Mapping[str, Any],
     return KeypointSite(spec["body"], offset)
 
 
+@dataclass(frozen=True)
+class JointCoupling:
+    r"""A coupled joint: MuJoCo's joint equality (an MJCF ``<equality><joint>``, or a URDF
+    ``<mimic>`` joint), :math:`q_f = p(q_l - q_{l,0}) + q_{f,0}` with
+    :math:`p(x) = c_0 + c_1 x + c_2 x^2 + c_3 x^3 + c_4 x^4` (MuJoCo's ``polycoef``;
+    :math:`q_{\cdot,0}` the joints' ``qpos0``). Without a leader the follower is held at
+    :math:`q_{f,0} + c_0`.
+
+    Attributes:
+        follower: The coupled joint's qpos (and dof) index.
+        leader: The joint it follows, or None.
+        polycoef: :math:`c_0 \dots c_4`.
+        follower_zero / leader_zero: The joints' ``qpos0``.
+
+    Example:
+        >>> mimic = JointCoupling(1, 0, (0.0, 2.0, 0.0, 0.0, 0.0))
+        >>> q = np.array([0.3, 0.0])
+        >>> float(mimic.target(q)), float(mimic.slope(q)), float(mimic.residual(q))
+        (0.6, 2.0, -0.6)
+    """
+
+    follower: int
+    leader: int | None
+    polycoef: tuple[float, ...]
+    follower_zero: float = 0.0
+    leader_zero: float = 0.0
+
+    def target(self, q: np.ndarray) -> np.ndarray:
+        """Where the follower must be at ``q`` (nq,) or (N, nq) [rad or m]."""
+        c0, c1, c2, c3, c4 = self.polycoef
+        if self.leader is None:
+            return np.asarray(self.follower_zero + c0 + 0.0 * q[..., self.follower])
+        x = q[..., self.leader] - self.leader_zero
+        return self.follower_zero + c0 + x * (c1 + x * (c2 + x * (c3 + x * c4)))
+
+    def slope(self, q: np.ndarray) -> np.ndarray:
+        """:math:`dq_f / dq_l` at ``q`` (0 without a leader)."""
+        _, c1, c2, c3, c4 = self.polycoef
+        if self.leader is None:
+            return np.zeros(np.shape(q)[:-1])
+        x = q[..., self.leader] - self.leader_zero
+        return c1 + x * (2.0 * c2 + x * (3.0 * c3 + x * 4.0 * c4))
+
+    def residual(self, q: np.ndarray) -> np.ndarray:
+        """:math:`q_f - \text{target}`, zero on the law [rad or m]."""
+        return q[..., self.follower] - self.target(q)
+
+
 @dataclass
 class RobotModel:
     """A compiled MuJoCo model with its keypoint map and the structure derived from it.
@@ -387,6 +436,47 @@ class RobotModel:
         return tuple(i for i in PALM_INDICES if self.mapped[i])
 
     @property
+    def joint_couplings(self) -> tuple[JointCoupling, ...]:
+        """The model's active joint equalities (URDF mimic joints among them).
+
+        Example:
+            >>> load_model("shadow_hand").joint_couplings
+            ()
+        """
+        cached = self.__dict__.get("_joint_couplings")
+        if cached is None:
+            model = self.model
+            found = []
+            for k in range(model.neq):
+                if int(model.eq_type[k]) != int(mujoco.mjtEq.mjEQ_JOINT) or \
+                        not model.eq_active0[k]:
+                    continue
+                follower, leader = int(model.eq_obj1id[k]), int(model.eq_obj2id[k])
+                follower_adr = int(model.jnt_qposadr[follower])
+                leader_adr = int(model.jnt_qposadr[leader]) if leader >= 0 else None
+                found.append(JointCoupling(
+                    follower_adr, leader_adr,
+                    tuple(float(c) for c in model.eq_data[k, :5]),
+                    float(model.qpos0[follower_adr]),
+                    float(model.qpos0[leader_adr]) if leader_adr is not None else 0.0))
+            cached = self.__dict__["_joint_couplings"] = tuple(found)
+        return cached
+
+    def coupling_residual(self, q: np.ndarray) -> np.ndarray:
+        """The largest joint-equality residual at each ``q`` ((nq,) or (N, nq)) [rad or m];
+        0 for a model without joint equalities.
+
+        Example:
+            >>> float(load_model("shadow_hand").coupling_residual(np.zeros(24)))
+            0.0
+        """
+        q = np.asarray(q, dtype=float)
+        residuals = [np.abs(coupling.residual(q)) for coupling in self.joint_couplings]
+        if not residuals:
+            return np.zeros(q.shape[:-1])
+        return np.max(residuals, axis=0)
+
+    @property
     def has_equalities(self) -> bool:
         """Whether the model has equality constraints (kinematics then needs
         ``mj_makeConstraint`` for their Jacobians, as ``mink.Configuration.update`` does).
@@ -423,8 +513,12 @@ class RobotModel:
         key = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_KEY, "home")
         q = self.model.key_qpos[key].copy() if key >= 0 else self.model.qpos0.copy()
         span = np.where(np.isfinite(self.upper - self.lower), self.upper - self.lower, 0.0)
-        return np.clip(q, self.lower + INITIAL_LIMIT_MARGIN * span,
-                       self.upper - INITIAL_LIMIT_MARGIN * span)
+        q = np.clip(q, self.lower + INITIAL_LIMIT_MARGIN * span,
+                    self.upper - INITIAL_LIMIT_MARGIN * span)
+        # Coupled joints start on their law (followers after their leaders).
+        for coupling in self.joint_couplings:
+            q[coupling.follower] = coupling.target(q)
+        return q
 
     def forward(self, data: mujoco.MjData, q: np.ndarray | None = None) -> None:
         """Run the kinematics (positions, frames, Jacobian prerequisites) at ``q``."""

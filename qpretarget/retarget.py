@@ -420,7 +420,9 @@ class Retargeter:
             model_assets=self.robot.xml_assets(), settings=settings,
             extra={"lower": self.robot.lower, "upper": self.robot.upper,
                    "desired_unfiltered": unfiltered_log, "palm_pose": palm_log,
-                   "palm_target": palm_target_log})
+                   "palm_target": palm_target_log,
+                   # The joint-equality (mimic) residual at each step [rad or m].
+                   "coupling_residual": self.robot.coupling_residual(q_log)})
 
 
 def _kept_readings(hpe_t: np.ndarray, refuse_duplicates: bool) -> np.ndarray:

@@ -259,9 +259,23 @@ class CLIKController(Controller):
         #: Joint-limit weights of the last step [-].
         self.last_weights = np.ones(model.nv)
         tips = len(self.tip_tasks)
-        self._fingers = [(robot.finger_dofs[f], k,
-                          tips + with_dip.index(f) if f in with_dip else None)
-                         for k, f in enumerate(robot.fingers)]
+        # A coupled joint (a joint equality, a URDF mimic joint) whose leader moves the same
+        # finger is no unknown of its own: the finger is solved in its independent joints,
+        # with J_l + (dq_f/dq_l) J_f for a leader's column, and the follower moves with it.
+        self._couplings = robot.joint_couplings
+        self._fingers: list[tuple[np.ndarray, int, int | None, list[tuple[int, int, Any]]]] = []
+        for k, finger in enumerate(robot.fingers):
+            dofs = [int(d) for d in robot.finger_dofs[finger]]
+            followed = [(coupling.follower, dofs.index(coupling.leader), coupling)
+                        for coupling in self._couplings
+                        if coupling.follower in dofs and coupling.leader in dofs]
+            independent = np.array([d for d in dofs
+                                    if d not in {f for f, _, _ in followed}], dtype=int)
+            followed = [(f, [int(d) for d in independent].index(dofs[leader_col]), coupling)
+                        for f, leader_col, coupling in followed]
+            self._fingers.append((independent, k,
+                                  tips + with_dip.index(finger) if finger in with_dip else None,
+                                  followed))
         self._tracked = np.array(self.tracked_points)
         self._target_rows = np.zeros((len(self.point_tasks), 3))
         #: Feed-forward target velocity of each tracked point, hand frame [m/s] (item 13).
@@ -361,22 +375,29 @@ class CLIKController(Controller):
         qdot[:] = 0.0
         velocity = self.target_velocity
 
-        def task(row: int, dofs: np.ndarray) -> Task:
+        def task(row: int, dofs: np.ndarray, followed: list) -> Task:
             # The tasks' error is x - x_d (mink's sign); the paper's is x_d - x.
             cost = costs[row]
             if config.feed_forward:
                 wanted = cost * (velocity[row] - gain * errors[row])
             else:
                 wanted = -gain * (cost * errors[row])
-            return cost[:, None] * jacobians[row][:, dofs], wanted
+            jacobian = jacobians[row][:, dofs]
+            if followed:
+                jacobian = jacobian.copy()
+                for follower, leader_col, coupling in followed:
+                    jacobian[:, leader_col] += coupling.slope(q) * jacobians[row][:, follower]
+            return cost[:, None] * jacobian, wanted
 
-        for dofs, tip_row, dip_row in self._fingers:
-            dip = None if dip_row is None else task(dip_row, dofs)
-            stack = self.finger_tasks(task(tip_row, dofs), dip)
+        for dofs, tip_row, dip_row, followed in self._fingers:
+            dip = None if dip_row is None else task(dip_row, dofs, followed)
+            stack = self.finger_tasks(task(tip_row, dofs, followed), dip)
             damping: float | list[float] = (
                 [adaptive_damping(jacobian, config.damping, config.damping_threshold)
                  for jacobian, _ in stack] if self.adaptive_damping else config.damping)
             qdot[dofs] = self._solve(stack, damping, weights[dofs])
+            for follower, leader_col, coupling in followed:
+                qdot[follower] = coupling.slope(q) * qdot[dofs[leader_col]]
         if position is not None and rotation is not None and len(robot.arm_dofs):
             # A fixed-base hand has only the two wrist joints here, so the 6-D task is
             # met as far as they allow: the damping keeps the rest finite (best effort).
@@ -390,6 +411,9 @@ class CLIKController(Controller):
         # Joints are hinges and slides only, so qpos and qvel index alike (models.py).
         np.multiply(qdot, dt, out=self._q_next)
         self._q_next += q
+        # Back onto every coupling law: the step above follows it to first order only.
+        for coupling in self._couplings:
+            self._q_next[coupling.follower] = coupling.target(self._q_next)
         return self.clamp(self._q_next, out=np.empty_like(q))
 
 

@@ -391,8 +391,17 @@ class QPController(Controller):
         name = self.name or type(self).__name__
         self.tasks = TaskList(tasks, kind="task", revision=self._revision,
                               owner=f"{name}'s tasks")
-        self.constraints = TaskList([self.coupling_task] if config.coupling == "hard" else [],
-                                    kind="task", revision=self._revision,
+        hard: list[Any] = [self.coupling_task] if config.coupling == "hard" else []
+        if robot.has_equalities:
+            # The model's own equality constraints (MJCF <equality>, URDF mimic joints):
+            # hard rows at every solve, dead-beat, as mink states them.
+            self.equality_task: mink.EqualityConstraintTask | None = \
+                mink.EqualityConstraintTask(model, cost=1.0, gain=1.0)
+            hard.append(self.equality_task)
+        else:
+            self.equality_task = None
+        self._couplings = robot.joint_couplings
+        self.constraints = TaskList(hard, kind="task", revision=self._revision,
                                     owner=f"{name}'s constraints")
         limits: list[Any] = [mink.ConfigurationLimit(model, gain=config.limit_gain)]
         if config.max_velocity is not None:
@@ -653,6 +662,11 @@ class QPController(Controller):
             self.update_configuration(current)
             # Hinge and slide joints only (models.py): q and Δq add directly.
             current = current + self.solve_iteration(solver, dt)
+        if self._couplings:
+            # The hard rows meet a coupling law to first order; a curved law (a polycoef
+            # beyond the linear term) is met exactly by putting each follower back on it.
+            for coupling in self._couplings:
+                current[coupling.follower] = coupling.target(current)
         # Each Δq lies inside the box bounds, and the box inside the limits, so only
         # rounding can remain to clip: no count (projections are counted by the policy).
         return clip(current, self.robot.lower, self.robot.upper, out=current)
