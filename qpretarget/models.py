@@ -66,6 +66,7 @@ BUILTIN_MODELS: dict[str, str] = {
 #: Shipped keypoint maps for external models, in ``qpretarget/maps/``.
 BUILTIN_MAPS: dict[str, str] = {
     "shadow_hand_menagerie": "shadow_hand_menagerie.json",
+    "shadow_hand_menagerie_left": "shadow_hand_menagerie_left.json",
     "allegro_hand_menagerie": "allegro_hand_menagerie.json",
 }
 
@@ -434,6 +435,33 @@ class RobotModel:
             (0, 5, 9, 13, 17)
         """
         return tuple(i for i in PALM_INDICES if self.mapped[i])
+
+    @property
+    def side(self) -> str:
+        """``"right"`` or ``"left"``: which hand the robot is, from its own keypoints.
+
+        Its wrist, thumb base and MCPs at the initial configuration are fitted onto a
+        right human hand's (:class:`~qpretarget.synth.HumanHand`): a proper rotation fits
+        a right hand better, a reflection a left one (the sign of
+        :func:`~qpretarget.registration.handedness_score`). A map whose points cannot tell
+        (fewer than four of them, or all in one plane) is taken as a right hand.
+
+        Example:
+            >>> load_model("shadow_hand").side
+            'right'
+        """
+        cached = self.__dict__.get("_side")
+        if cached is None:
+            from .registration import HANDEDNESS_INDICES, handedness_score
+            from .synth import HumanHand, neutral
+
+            rows = [i for i in HANDEDNESS_INDICES if self.mapped[i]]
+            score = 0.0
+            if len(rows) >= 4:
+                human = HumanHand().keypoints(neutral())
+                score = handedness_score(self.hand_frame_keypoints()[rows], human[rows])
+            cached = self.__dict__["_side"] = "left" if score < -1e-9 else "right"
+        return cached
 
     @property
     def joint_couplings(self) -> tuple[JointCoupling, ...]:

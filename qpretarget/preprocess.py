@@ -287,6 +287,10 @@ class Preprocessor:
         self.hpe_to_world = hpe_to_world
         self.home_palm_pose = robot.home_hand_pose()
         self.hand = hand
+        #: Which hand the robot is (RobotModel.side): a human hand of the other side is
+        #: mirrored onto it, one of the same side taken as it is.
+        self.robot_side = robot.side
+        self._mirror_for_hand = hand != "auto" and hand != self.robot_side
         self.strict = bool(strict)
         self.reach = arm_reach(robot) if check_reach else None
         self._hand_rows = [i for i in HANDEDNESS_INDICES if robot.mapped[i]]
@@ -303,7 +307,7 @@ class Preprocessor:
         self.last: Targets | None = None
         self.last_unfiltered: np.ndarray | None = None
         self._last_time: float | None = None
-        self._mirrored = self.hand == "left"
+        self._mirrored = self._mirror_for_hand
         self._warned: set[str] = set()
 
     def _to_hand_frame(self, points: np.ndarray):
@@ -341,16 +345,17 @@ class Preprocessor:
         """The message for a reading of the other hand than ``hand`` says, else None."""
         if self.hand == "auto":
             return None
-        expected = -1.0 if self.hand == "left" else 1.0
+        expected = -1.0 if self._mirror_for_hand else 1.0
         if expected * score >= -HANDEDNESS_MARGIN:
             return None
         seen = "left" if self.hand == "right" else "right"
-        return (f"The reading is a {seen} hand: its palm and thumb base fit the robot hand "
-                f"only as a mirror image (handedness score {score:.4f}, margin "
+        fit = "only as a mirror image" if score < 0.0 else "as it is"
+        return (f"The reading is a {seen} hand: its palm and thumb base fit the "
+                f"{self.robot_side} robot hand {fit} (handedness score {score:.4f}, margin "
                 f"{HANDEDNESS_MARGIN:g}), but hand={self.hand!r} expects a {self.hand} hand. "
                 f"Pass hand='{seen}' (--hand {seen} on the command line) to "
-                f"{'mirror the input' if seen == 'left' else 'take the input as it is'}, or "
-                "hand='auto' (--hand auto) to judge each reading.")
+                f"{'take the input as it is' if seen == self.robot_side else 'mirror it'}, "
+                "or hand='auto' (--hand auto) to judge each reading.")
 
     def hand_points(self, keypoints: np.ndarray) -> np.ndarray:
         """The scaled hand-frame targets (21, 3) [m] of one reading, without any filter.
@@ -369,7 +374,7 @@ class Preprocessor:
             (21, 3)
         """
         points = check_frame(keypoints)
-        mirror = self.hand == "left"
+        mirror = self._mirror_for_hand
         if self.hand == "auto":
             mirror = handedness_score(points[self._hand_rows],
                                       self._hand_reference) < -HANDEDNESS_MARGIN
