@@ -319,6 +319,10 @@ class RobotModel:
     sites: list[KeypointSite] = field(init=False)
     hand_body: str = field(init=False)
     xml_path: Path | None = None
+    #: The MJCF text this model was compiled from, when it was not one file as it stands
+    #: (a URDF converted, a scene cut down to the robot), and the files that text names.
+    source_xml: str | None = None
+    source_assets: dict[str, bytes] | None = None
 
     def __post_init__(self) -> None:
         model = self.model
@@ -668,7 +672,7 @@ class RobotModel:
             True
         """
         return _portable_mjcf(self._saved_xml(), self.model, self._file_folder(),
-                              self.name)[0]
+                              self.name, self.source_assets)[0]
 
     def xml_assets(self) -> dict[str, bytes]:
         """The files :meth:`to_xml` names, as ``{name: content}``: what
@@ -681,14 +685,17 @@ class RobotModel:
             {}
         """
         return _portable_mjcf(self._saved_xml(), self.model, self._file_folder(),
-                              self.name)[1]
+                              self.name, self.source_assets)[1]
 
     def _file_folder(self) -> Path | None:
         """The folder the MJCF's relative file names start from (its file's folder)."""
         return self.xml_path.resolve().parent if self.xml_path is not None else None
 
     def _saved_xml(self) -> str:
-        """``mj_saveLastXML`` of this model, loading its file again when needed."""
+        """The model's MJCF: its source text, else ``mj_saveLastXML`` of it (loading its
+        file again when needed)."""
+        if self.source_xml is not None:
+            return self.source_xml
         import os
         import tempfile
 
@@ -722,7 +729,8 @@ _FOLDER_ATTRIBUTES = ("meshdir", "texturedir", "assetdir")
 
 
 def _portable_mjcf(xml: str, model: mujoco.MjModel, folder: Path | None,
-                   label: str) -> tuple[str, dict[str, bytes]]:
+                   label: str, files: Mapping[str, bytes] | None = None,
+                   ) -> tuple[str, dict[str, bytes]]:
     """MuJoCo's saved MJCF made exact in its joint ranges and free of file paths.
 
     Returns the new text and the files it names, by the names it gives them (each file's
@@ -747,6 +755,11 @@ def _portable_mjcf(xml: str, model: mujoco.MjModel, folder: Path | None,
         for attribute in attributes:
             value = element.get(attribute)
             if not value:
+                continue
+            if files is not None and value in files:
+                # A file the model carries itself (a converted URDF's meshes).
+                if value not in assets:
+                    assets[value] = files[value]
                 continue
             source = _asset_file(value, subfolder, folder, label)
             if source not in names:
@@ -863,4 +876,45 @@ def load_model(name: str | Path, keypoint_map: str | Path | Mapping[str, Any] |
     except ValueError as error:
         raise InvalidModelFile(label, str(error), BUILTIN_MODELS) from error
     kmap = _default_map(model, label) if keypoint_map is None else KeypointMap.load(keypoint_map)
-    return RobotModel(label, model, kmap, xml_path=path)
+    model, source_xml = _robot_part(path, model, kmap, label)
+    return RobotModel(label, model, kmap, xml_path=path, source_xml=source_xml)
+
+
+def _robot_part(path: Path, model: mujoco.MjModel, kmap: KeypointMap,
+                label: str) -> tuple[mujoco.MjModel, str | None]:
+    """The robot of a scene: the top-level bodies that carry a body the map names. A scene
+    with other moving bodies (a Menagerie ``scene_*.xml`` and its object on a free joint)
+    is compiled again without them and without its keyframes (whose qpos they sized);
+    static geoms stay. Returns the model and its MJCF text (None when nothing was cut)."""
+    named = {spec["body"] for spec in kmap.entries.values() if "body" in spec}
+    for spec in kmap.entries.values():
+        if "site" in spec:
+            site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, spec["site"])
+            if site >= 0:
+                named.add(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY,
+                                            int(model.site_bodyid[site])))
+    if kmap.hand_frame:
+        named.add(kmap.hand_frame)
+
+    def top(body: int) -> int:
+        while int(model.body_parentid[body]) != 0:
+            body = int(model.body_parentid[body])
+        return body
+
+    robot = {top(b) for name in named
+             if (b := mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)) > 0}
+    others = {top(int(model.jnt_bodyid[j])) for j in range(model.njnt)} - robot
+    if not robot or not others:
+        return model, None
+    spec = mujoco.MjSpec.from_file(str(path))
+    kept = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in robot}
+    for body in list(spec.worldbody.bodies):
+        if body.name not in kept:
+            spec.delete(body)
+    for key in list(spec.keys):
+        spec.delete(key)
+    try:
+        return spec.compile(), spec.to_xml()
+    except ValueError as error:
+        raise InvalidModelFile(label, f"without the scene's other bodies: {error}",
+                               BUILTIN_MODELS) from error
