@@ -25,6 +25,7 @@ __all__ = [
     "InvalidTaskDefinition",
     "IterativeSolverDeadlineWarning",
     "ModelFileNotFound",
+    "ModelFileWarning",
     "ModelNotFound",
     "NoCollisionPairs",
     "NoCoupledJoints",
@@ -121,7 +122,8 @@ class ModelNotFound(QPRetargetError):
         self.known = sorted(known)
         super().__init__(
             message or f"Unknown model {name!r}. Use a built-in model "
-            f"({_listing(self.known)}) or the path of an MJCF file ending in .xml."
+            f"({_listing(self.known)}), the path of an MJCF file ending in .xml, or of a "
+            "URDF file ending in .urdf."
         )
 
 
@@ -148,6 +150,12 @@ class InvalidModelFile(ModelNotFound):
             path, known,
             f"MuJoCo could not compile the model {path}: {self.reason}. Fix the MJCF file "
             "(it must load with mujoco.MjModel.from_xml_path).")
+
+
+class ModelFileWarning(QPRetargetWarning):
+    """A model file was loaded with some of it left out: e.g. URDF meshes in a format
+    MuJoCo cannot decode (.glb, .dae). The message names what was dropped and how to keep
+    it (convert the files to .obj or .stl)."""
 
 
 class InvalidKeypointMap(QPRetargetError):

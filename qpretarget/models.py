@@ -124,6 +124,13 @@ class KeypointMap:
     least three that are not on one line. An entry is either ``{"site": NAME}`` or
     ``{"body": NAME, "offset": [x, y, z]}``.
 
+    Two optional keys: ``"floating_base": true`` loads the hand on a floating base (six
+    scalar joints at its root, :func:`~qpretarget.urdf.add_floating_base`), as
+    dex-retargeting's ``add_dummy_free_joint`` does; ``"model"`` names the robot file the
+    map is for (a dex-retargeting config names its URDF), which :func:`load_model` loads
+    when it is given a built-in model's name with the map. :meth:`from_dex_retargeting`
+    reads dex-retargeting's own YAML configs into this form.
+
     Example:
         >>> kmap = KeypointMap.from_sites()
         >>> kmap.entries["index_tip"]
@@ -134,6 +141,8 @@ class KeypointMap:
     hand_frame: str | None = None
     source: str = "inline"
     description: str = ""
+    floating_base: bool = False
+    model: str | None = None
 
     @classmethod
     def from_sites(cls, prefix: str = "", hand_frame: str | None = None) -> KeypointMap:
@@ -180,7 +189,51 @@ class KeypointMap:
             raise InvalidKeypointMap(
                 f"Keypoint map {source} maps no fingertip ({', '.join(f'{f}_tip' for f in FINGERS)}"
                 "); a finger is driven through its tip, so map at least one.")
-        return cls(entries, data.get("hand_frame"), source, data.get("description", ""))
+        floating = data.get("floating_base", False)
+        if not isinstance(floating, bool):
+            raise InvalidKeypointMap(
+                f"Keypoint map {source}: floating_base must be true or false, got "
+                f"{floating!r}.")
+        model = data.get("model")
+        if model is not None and not isinstance(model, str):
+            raise InvalidKeypointMap(
+                f"Keypoint map {source}: model must be a file's path, got {model!r}.")
+        return cls(entries, data.get("hand_frame"), source, data.get("description", ""),
+                   floating, model)
+
+    @classmethod
+    def from_dex_retargeting(cls, path: str | Path,
+                             urdf_dir: str | Path | None = None) -> KeypointMap:
+        """The map of one of dex-retargeting's YAML configs, as it ships: its target links
+        with their human keypoints (a vector config's task and origin links), its URDF
+        (:attr:`model`) and its ``add_dummy_free_joint`` (:attr:`floating_base`).
+
+        Args:
+            path: The YAML config.
+            urdf_dir: The folder its ``urdf_path`` is relative to (default: the config's
+                own folder).
+
+        Raises:
+            InvalidKeypointMap: A malformed config, or a URDF that cannot be found.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> folder = pathlib.Path(tempfile.mkdtemp())
+            >>> _ = (folder / "hand.urdf").write_text('<robot name="h"><link name="b"/></robot>')
+            >>> _ = (folder / "c.yml").write_text(
+            ...     "retargeting:\\n  type: position\\n  urdf_path: hand.urdf\\n"
+            ...     "  target_link_names: [b]\\n  target_link_human_indices: [8]\\n"
+            ...     "  add_dummy_free_joint: true\\n")
+            >>> kmap = KeypointMap.from_dex_retargeting(folder / "c.yml")
+            >>> kmap.mapped, kmap.floating_base, pathlib.Path(kmap.model).name
+            (('index_tip',), True, 'hand.urdf')
+        """
+        from .dex_retargeting import keypoint_map_data, read_dex_retargeting_config
+
+        config = read_dex_retargeting_config(path, urdf_dir)
+        data = dict(keypoint_map_data(config), floating_base=config.floating_base,
+                    model=str(config.urdf_path))
+        return cls.from_dict(data, source=str(path))
 
     @classmethod
     def load(cls, spec: str | Path | Mapping[str, Any] | KeypointMap) -> KeypointMap:
@@ -196,8 +249,11 @@ class KeypointMap:
         if not path.is_file():
             raise InvalidKeypointMap(
                 f"Keypoint map {str(spec)!r} is neither a shipped map "
-                f"({', '.join(BUILTIN_MAPS)}) nor an existing JSON file."
+                f"({', '.join(BUILTIN_MAPS)}) nor an existing JSON file or "
+                "dex-retargeting YAML config."
             )
+        if path.suffix.lower() in (".yml", ".yaml"):
+            return cls.from_dex_retargeting(path)
         with open(path, encoding="utf-8") as stream:
             return cls.from_dict(json.load(stream), source=str(path))
 
@@ -531,8 +587,42 @@ class RobotModel:
 
     @property
     def has_arm(self) -> bool:
-        """True when joints beyond the two wrist joints move the palm (an arm)."""
-        return len(self.arm_qpos) > 2
+        """True when joints beyond the two wrist joints move the palm (an arm); a floating
+        base's six joints are no arm."""
+        return len(self.arm_qpos) - (6 if self.floating_base else 0) > 2
+
+    @property
+    def floating_base(self) -> bool:
+        """Whether the hand floats: its root body carries the six scalar joints of
+        :func:`~qpretarget.urdf.add_floating_base` (dex-retargeting's dummy free joint).
+
+        Example:
+            >>> load_model("shadow_hand").floating_base
+            False
+        """
+        from .urdf import FLOATING_BASE_JOINTS
+
+        names = tuple(self.joint_names[:6])
+        return names == FLOATING_BASE_JOINTS and \
+            len({int(self.model.jnt_bodyid[j]) for j in range(6)}) == 1
+
+    def home_frame_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) and rotation (3, 3) of the fixed frame that world-frame
+        point targets are given in: the hand frame at ``initial_q()``
+        (:meth:`home_hand_pose`), or, for a floating hand, its root body there (the
+        frame dex-retargeting gives its targets in).
+
+        Example:
+            >>> robot = load_model("shadow_hand")
+            >>> bool(np.allclose(robot.home_frame_pose()[0], robot.home_hand_pose()[0]))
+            True
+        """
+        if not self.floating_base:
+            return self.home_hand_pose()
+        data = mujoco.MjData(self.model)
+        self.forward(data, self.initial_q())
+        body = int(self.model.jnt_bodyid[0])
+        return data.xpos[body].copy(), data.xmat[body].reshape(3, 3).copy()
 
     def initial_q(self) -> np.ndarray:
         """The start configuration: the ``home`` keyframe, else ``qpos0`` moved inside limits.
@@ -613,7 +703,7 @@ class RobotModel:
         return self.hand_pose(data)
 
     def home_frame_keypoints(self, q: np.ndarray | None = None) -> np.ndarray:
-        """Robot keypoints [m] at ``q`` in the fixed frame :meth:`home_hand_pose`.
+        """Robot keypoints [m] at ``q`` in the fixed frame :meth:`home_frame_pose`.
 
         Equal to :meth:`hand_frame_keypoints` while the palm is at its home pose; when the
         wrist (or arm) has moved, these are where the keypoints are relative to the base.
@@ -624,7 +714,7 @@ class RobotModel:
             >>> bool(np.allclose(robot.home_frame_keypoints(), robot.hand_frame_keypoints()))
             True
         """
-        return self._keypoints_in(q, fixed_frame=self.home_hand_pose())
+        return self._keypoints_in(q, fixed_frame=self.home_frame_pose())
 
     def _keypoints_in(self, q: np.ndarray | None,
                       fixed_frame: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
@@ -848,22 +938,37 @@ def _default_map(model: mujoco.MjModel, label: str) -> KeypointMap:
 
 def load_model(name: str | Path, keypoint_map: str | Path | Mapping[str, Any] |
                KeypointMap | None = None) -> RobotModel:
-    """Load a built-in model by name, or any MJCF file by path, with its keypoint map.
+    """Load a built-in model by name, or any MJCF or URDF file by path, with its keypoint map.
+
+    A URDF is converted by :func:`~qpretarget.urdf.compile_urdf` (meshes found beside it,
+    inertias balanced, mimic joints as joint equalities) and is, from then on, a model like
+    any other: its ``to_xml()`` and ``xml_assets()`` compile with plain MuJoCo. A map with
+    ``floating_base`` puts the hand on six scalar joints at its root. A map that names its
+    robot file (a dex-retargeting config names its URDF) given with a built-in model's
+    name loads that file instead.
 
     Args:
-        name: ``"shadow_hand"``, ``"shadow_ur10"``, or the path of an MJCF file.
-        keypoint_map: A shipped map's name, a JSON file, a dict, or None to use the model's
-            keypoint-named sites or the shipped map whose bodies the model has.
+        name: ``"shadow_hand"``, ``"shadow_ur10"``, or the path of an MJCF (``.xml``) or
+            URDF (``.urdf``) file.
+        keypoint_map: A shipped map's name, a JSON file, a dex-retargeting YAML config, a
+            dict, or None to use the model's keypoint-named sites or the shipped map whose
+            bodies the model has.
 
     Example:
         >>> load_model("shadow_ur10").hand_body
         'palm'
     """
+    kmap_given = None if keypoint_map is None else KeypointMap.load(keypoint_map)
     label = str(name)
+    if kmap_given is not None and kmap_given.model and label in BUILTIN_MODELS:
+        label = kmap_given.model
+    floating = bool(kmap_given is not None and kmap_given.floating_base)
     if label in BUILTIN_MODELS:
         path = assets_dir() / BUILTIN_MODELS[label]
     else:
         path = Path(label)
+        if path.suffix.lower() == ".urdf":
+            return _load_urdf(label, path, kmap_given, floating)
         if path.suffix.lower() != ".xml":
             raise ModelNotFound(label, BUILTIN_MODELS)
         if not path.exists():
@@ -875,9 +980,35 @@ def load_model(name: str | Path, keypoint_map: str | Path | Mapping[str, Any] |
         model = mujoco.MjModel.from_xml_path(str(path))
     except ValueError as error:
         raise InvalidModelFile(label, str(error), BUILTIN_MODELS) from error
-    kmap = _default_map(model, label) if keypoint_map is None else KeypointMap.load(keypoint_map)
+    kmap = _default_map(model, label) if kmap_given is None else kmap_given
     model, source_xml = _robot_part(path, model, kmap, label)
-    return RobotModel(label, model, kmap, xml_path=path, source_xml=source_xml)
+    robot = RobotModel(label, model, kmap, xml_path=path, source_xml=source_xml)
+    if not floating:
+        return robot
+    from .urdf import add_floating_base
+
+    # The model's own MJCF, made portable (its files by name), then the six base joints.
+    text, assets = robot.to_xml(), robot.xml_assets()
+    try:
+        model = mujoco.MjModel.from_xml_string(add_floating_base(text), assets=assets)
+    except ValueError as error:
+        raise InvalidModelFile(label, f"on a floating base: {error}", BUILTIN_MODELS) from error
+    return RobotModel(label, model, kmap, xml_path=path, source_xml=add_floating_base(text),
+                      source_assets=assets)
+
+
+def _load_urdf(label: str, path: Path, kmap: KeypointMap | None,
+               floating: bool) -> RobotModel:
+    """A URDF file as a RobotModel (see :func:`load_model`)."""
+    from .urdf import compile_urdf
+
+    if not path.exists():
+        raise ModelFileNotFound(label, BUILTIN_MODELS)
+    compiled = compile_urdf(path, floating_base=floating)
+    if kmap is None:
+        kmap = _default_map(compiled.model, label)
+    return RobotModel(label, compiled.model, kmap, xml_path=path, source_xml=compiled.mjcf,
+                      source_assets=dict(compiled.assets))
 
 
 def _robot_part(path: Path, model: mujoco.MjModel, kmap: KeypointMap,

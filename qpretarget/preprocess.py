@@ -40,10 +40,12 @@ from .models import RobotModel
 from .registration import (
     HANDEDNESS_INDICES,
     HANDEDNESS_MARGIN,
+    Similarity,
     hand_pose_from_similarity,
     handedness_of_covariance,
     handedness_score,
     umeyama,
+    wrist_frame_transform,
 )
 from .scaling import FingerScaler
 from .targets import Targets
@@ -271,10 +273,16 @@ class Preprocessor:
         self.pose_filter: PoseFilter = PoseLowPassFilter(self.pose_alpha)
         self.reference_points = robot.hand_frame_keypoints()
         # The hand pose is fitted on the palm points the robot's map gives (at least three,
-        # not on one line), checked once here rather than in every reading's fit.
+        # not on one line), checked once here rather than in every reading's fit. A
+        # floating hand whose map names fewer (a dex-retargeting config) is run as
+        # dex-retargeting runs it: the reading in its wrist frame, its base solved.
         self._palm_rows = list(robot.palm_points)
         self.palm_reference = self.reference_points[self._palm_rows]
-        _check_palm_points(robot, self.palm_reference)
+        #: "umeyama" (the paper's fit of the palm points) or "wrist-frame".
+        self.registration = ("wrist-frame" if robot.floating_base and len(self._palm_rows) < 3
+                             else "umeyama")
+        if self.registration == "umeyama":
+            _check_palm_points(robot, self.palm_reference)
         # Anchors and palm points from the same pose: the little MCP moves with LFJ5. A
         # finger is scaled along its mapped points when its base (MCP; thumb CMC) is one.
         chains = {f: robot.finger_points(f) for f in robot.fingers}
@@ -295,6 +303,14 @@ class Preprocessor:
         self.reach = arm_reach(robot) if check_reach else None
         self._hand_rows = [i for i in HANDEDNESS_INDICES if robot.mapped[i]]
         self._hand_reference = self.reference_points[self._hand_rows]
+        if len(self._hand_rows) < 4:
+            # Too few robot points to tell a hand from its mirror image: judge the
+            # readings against a human hand of the robot's side instead.
+            from .synth import HumanHand, neutral
+
+            self._hand_rows = list(HANDEDNESS_INDICES)
+            human = HumanHand().keypoints(neutral())[self._hand_rows]
+            self._hand_reference = human * MIRROR if self.robot_side == "left" else human
         self._hand_reference_centred = self._hand_reference - self._hand_reference.mean(axis=0)
         self.reset()
 
@@ -310,8 +326,14 @@ class Preprocessor:
         self._mirrored = self._mirror_for_hand
         self._warned: set[str] = set()
 
+    def _fit(self, points: np.ndarray) -> Similarity:
+        """The reading's transform into the robot's hand frame (:attr:`registration`)."""
+        if self.registration == "wrist-frame":
+            return wrist_frame_transform(points)
+        return umeyama(points[self._palm_rows], self.palm_reference, check_target=False)
+
     def _to_hand_frame(self, points: np.ndarray):
-        similarity = umeyama(points[self._palm_rows], self.palm_reference, check_target=False)
+        similarity = self._fit(points)
         return similarity, self.scaler.scale(similarity.apply(points))
 
     def _skip(self, reason: str, message: str, cause: Exception | None = None) -> None:
@@ -430,7 +452,7 @@ class Preprocessor:
         if mirror:
             points = points * MIRROR
         try:
-            similarity = umeyama(points[self._palm_rows], self.palm_reference, check_target=False)
+            similarity = self._fit(points)
         except DegeneratePointSet as error:
             self._skip("degenerate", str(error), error)
             return None
@@ -463,8 +485,7 @@ class Preprocessor:
         self._last_time = t
         filtered = self.keypoint_filter.update(points, t)
         try:
-            filtered_similarity = umeyama(filtered[self._palm_rows], self.palm_reference,
-                                          check_target=False)
+            filtered_similarity = self._fit(filtered)
         except DegeneratePointSet as error:  # a blend of good readings, in theory only
             self._skip("degenerate", str(error), error)
             return None

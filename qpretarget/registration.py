@@ -30,6 +30,7 @@ from .keypoints import NUM_KEYPOINTS, PALM_INDICES
 __all__ = [
     "HANDEDNESS_INDICES",
     "HANDEDNESS_MARGIN",
+    "OPERATOR_TO_MANO",
     "ORTHOGONALITY_TOLERANCE",
     "RANK_TOLERANCE",
     "Similarity",
@@ -38,6 +39,8 @@ __all__ = [
     "handedness_score",
     "register_hand",
     "umeyama",
+    "wrist_frame",
+    "wrist_frame_transform",
 ]
 
 #: Default relative rank tolerance: a point set whose second singular value (of the centred
@@ -386,6 +389,69 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
     (a, b, c), (e, f, g), (h, i, j) = (u @ vt).tolist()
     sign = 1.0 if a * (f * j - g * i) - b * (e * j - g * h) + c * (e * i - f * h) > 0 else -1.0
     return sign * float(d[2] / d[0])
+
+
+#: The rotation from the wrist frame of :func:`wrist_frame` to the MANO hand convention
+#: that dex-retargeting's hand URDFs are built in (a right hand), as dex-retargeting's
+#: MediaPipe front end applies it (its ``OPERATOR2MANO_RIGHT``): a proper rotation.
+OPERATOR_TO_MANO = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def wrist_frame(points: ArrayLike) -> np.ndarray:
+    r"""The hand's frame from three palm points alone: dex-retargeting's convention.
+
+    With the wrist :math:`w` (keypoint 0), the index and middle MCPs (5, 9): :math:`n` is
+    the normal of their plane (the smallest singular vector of the centred points), the
+    :math:`x` axis the wrist-to-middle-MCP direction :math:`w - m_9` made normal to
+    :math:`n`, and :math:`z = x 	imes n`, its sign chosen so that :math:`z` points from
+    the middle MCP toward the index MCP (the sign of :math:`n` follows). Returns the
+    columns :math:`[x, n, z]` (3, 3), a proper rotation. The frame is the one
+    dex-retargeting's position retargeting takes its human points in, so that a hand run
+    as it runs it (a floating base, no palm points) sees the same targets.
+
+    Raises:
+        DegeneratePointSet: The three points are (nearly) on one line.
+
+    Example:
+        >>> points = np.zeros((21, 3))
+        >>> points[5], points[9] = [0.09, 0.02, 0.0], [0.09, 0.0, 0.0]
+        >>> frame = wrist_frame(points)
+        >>> bool(np.allclose(frame @ frame.T, np.eye(3))), float(round(np.linalg.det(frame), 9))
+        (True, 1.0)
+    """
+    array = _points(points, "hand")
+    palm = array[[0, 5, 9]]
+    x_vector = palm[0] - palm[2]
+    centred = palm - palm.mean(axis=0)
+    _, singular, vh = np.linalg.svd(centred)
+    normal = vh[2]
+    x_axis = x_vector - (x_vector @ normal) * normal
+    x_norm = float(np.linalg.norm(x_axis))
+    if not singular[1] > 1e-9 * max(singular[0], 1e-300) or x_norm < 1e-12:
+        raise DegeneratePointSet(
+            "The wrist and the index and middle MCPs are on one line; their plane, which "
+            "fixes the hand's frame, is not defined.")
+    x_axis = x_axis / x_norm
+    z_axis = np.cross(x_axis, normal)
+    if z_axis @ (centred[1] - centred[2]) < 0.0:
+        normal, z_axis = -normal, -z_axis
+    return np.stack([x_axis, normal, z_axis], axis=1)
+
+
+def wrist_frame_transform(points: ArrayLike) -> Similarity:
+    """The rigid transform that puts a reading into the MANO hand frame of
+    :func:`wrist_frame` (the wrist at the origin): ``apply(p) = (p - w) R M`` with
+    :math:`R` the wrist frame and :math:`M` :data:`OPERATOR_TO_MANO`.
+
+    Example:
+        >>> points = np.zeros((21, 3))
+        >>> points[5], points[9] = [0.09, 0.02, 0.0], [0.09, 0.0, 0.0]
+        >>> wrist_frame_transform(points + 1.0).apply(points[0] + 1.0)
+        array([0., 0., 0.])
+    """
+    array = _points(points, "hand")
+    rotation = (wrist_frame(array) @ OPERATOR_TO_MANO).T
+    return Similarity(1.0, rotation, -rotation @ array[0])
 
 
 def hand_pose_from_similarity(sim: Similarity) -> tuple[np.ndarray, np.ndarray]:

@@ -90,7 +90,9 @@ class FingerScaler:
         anchors: Robot anchor positions in the hand frame [m]: a mapping finger ->
             (3,), or the robot's 21 keypoints (21, 3), whose chain starts are taken.
         link_lengths: Mapping finger -> robot link lengths :math:`d_i` [m], one per segment
-            of the chain (3 for the 21-point layout). Its keys choose the scaled fingers.
+            of the chain (3 for the 21-point layout). Its keys choose the scaled fingers
+            (none: the scaler leaves every point as it is, for a robot none of whose
+            fingers has a mapped base point).
         reference_directions: Mapping finger -> (n_segments, 3) directions used for
             zero-length human segments (normalised here). Default: the direction from the
             hand-frame origin to the finger's anchor, i.e. the finger held straight out.
@@ -118,7 +120,7 @@ class FingerScaler:
                  chains: Mapping[str, Sequence[int]] | None = None) -> None:
         fingers = tuple(f for f in FINGERS if f in link_lengths)
         unknown = sorted(set(link_lengths) - set(FINGER_CHAINS))
-        if unknown or not fingers:
+        if unknown or (link_lengths and not fingers):
             raise InvalidParameter(
                 f"link_lengths must name fingers among {', '.join(FINGERS)}; "
                 f"got {sorted(link_lengths)}."

@@ -11,7 +11,7 @@ from conftest import shared_file
 from qpretarget import Retargeter
 from qpretarget.io import read_keypoints
 from qpretarget.metrics import summarize
-from qpretarget.models import load_model
+from qpretarget.models import KeypointMap, load_model
 
 
 @pytest.fixture(scope="module")
@@ -44,3 +44,93 @@ def test_a_menagerie_scene_loads_as_its_robot(folder) -> None:
     compiled = mujoco.MjModel.from_xml_string(robot.to_xml(), assets=robot.xml_assets())
     assert compiled.nq == robot.nq
     assert np.array_equal(compiled.jnt_range, robot.model.jnt_range)
+
+
+DEX_HANDS = {"allegro": 16, "leap": 16, "inspire": 12, "shadow": 24}
+
+
+def dex_config(hand: str, kind: str = "offline"):
+    return shared_file("peers", "dex_retargeting_configs", f"{kind}_{hand}_hand_right.yml")
+
+
+def dex_urdf_dir():
+    return shared_file("peers", "dex_urdf", "robots", "hands")
+
+
+@pytest.mark.parametrize("hand", sorted(DEX_HANDS))
+def test_a_dex_retargeting_config_runs_as_it_ships_on_a_floating_base(hand, landmarks,
+                                                                       tmp_path,
+                                                                       monkeypatch) -> None:
+    """No palm points in the config: the reading in its wrist frame, the hand's six base
+    joints solved with its fingers, as dex-retargeting's position retargeting runs it."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo's mesh warnings go to a log file in the cwd
+    kmap = KeypointMap.from_dex_retargeting(dex_config(hand), urdf_dir=dex_urdf_dir())
+    robot = load_model("shadow_ur10", kmap)  # the config's own URDF, not the built-in
+    assert robot.floating_base and robot.nq == DEX_HANDS[hand] + 6
+    assert robot.name.endswith(f"{hand}_hand_right.urdf")
+    retargeter = Retargeter(robot)
+    assert retargeter.preprocessor.registration == "wrist-frame"
+    assert retargeter.controller.point_frame == "world"
+    result = retargeter.run(*landmarks)
+    summary = summarize(result)
+    assert summary.joint_limit_violations == 0 and summary.coupling_residual_rad < 1e-6
+    # The underactuated Inspire hand (6 motors for 12 joints) cannot meet every tip.
+    assert summary.fingertips_mm < (15.0 if hand == "inspire" else 2.0)
+    # OUT.npz's model_xml + model_assets compile with plain MuJoCo to the model that ran.
+    compiled = mujoco.MjModel.from_xml_string(robot.to_xml(), assets=robot.xml_assets())
+    data = mujoco.MjData(compiled)
+    data.qpos[:] = result.q[-1]
+    mujoco.mj_kinematics(compiled, data)
+    robot.forward(reference := mujoco.MjData(robot.model), result.q[-1])
+    np.testing.assert_allclose(data.xpos, reference.xpos, atol=1e-9)
+
+
+def test_the_inspire_hands_mimic_joints_are_kept_under_every_controller(landmarks, tmp_path,
+                                                                        monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    kmap = KeypointMap.from_dex_retargeting(dex_config("inspire"), urdf_dir=dex_urdf_dir())
+    robot = load_model("shadow_ur10", kmap)
+    assert len(robot.joint_couplings) == 6
+    for controller in ("qp-hierarchy", "clik-prioritized"):
+        result = Retargeter(robot, controller=controller).run(*landmarks)
+        assert robot.coupling_residual(result.q).max() < 1e-6
+
+
+def test_a_vector_config_loads_as_a_map_of_its_task_links() -> None:
+    kmap = KeypointMap.from_dex_retargeting(dex_config("allegro", "teleop"),
+                                            urdf_dir=dex_urdf_dir())
+    assert {"thumb_tip", "index_tip", "middle_tip", "ring_tip"} <= set(kmap.mapped)
+
+
+def test_the_command_line_takes_a_dex_retargeting_config_as_the_keypoint_map(
+        tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from qpretarget.io import KeypointSequence, write_keypoints
+
+    sequence = read_keypoints(shared_file("data", "human_hand_video_landmarks.npz"))
+    write_keypoints(tmp_path / "in.npz", KeypointSequence(sequence.t[:60],
+                                                          sequence.keypoints[:60]))
+    # A config beside its URDFs, as a user keeps them: urdf_path relative to its folder.
+    config = tmp_path / "allegro.yml"
+    config.write_text(dex_config("allegro").read_text().replace(
+        "urdf_path: allegro_hand/", f"urdf_path: {dex_urdf_dir()}/allegro_hand/"))
+    completed = subprocess.run(
+        [sys.executable, "-m", "qpretarget", "retarget", str(tmp_path / "in.npz"), "-o",
+         str(tmp_path / "out.npz"), "--keypoint-map", str(config), "--quiet"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert completed.returncode == 0, completed.stderr
+    with np.load(tmp_path / "out.npz") as out:
+        assert out["q"].shape[1] == 22
+        compiled = mujoco.MjModel.from_xml_string(
+            str(out["model_xml"]), assets=_assets(out["model_assets"]))
+        assert compiled.nq == 22
+
+
+def _assets(archive_bytes) -> dict:
+    import io
+    import zipfile
+
+    archive = zipfile.ZipFile(io.BytesIO(archive_bytes.tobytes()))
+    return {name: archive.read(name) for name in archive.namelist()}

@@ -195,8 +195,9 @@ def test_more_invalid_configurations_raise() -> None:
     good = (0.045, 0.025, 0.026)
     with pytest.raises(InvalidParameter, match="pinky"):     # one unknown among known ones
         FingerScaler(robot, {"index": good, "pinky": good})
-    with pytest.raises(InvalidParameter, match="thumb, index"):
-        FingerScaler(robot, {})
+    # No fingers at all is a scaler that scales nothing (a robot without finger bases).
+    human = robot * 0.8
+    np.testing.assert_array_equal(FingerScaler(robot, {}).scale(human), human)
     for bad in (0.0, -1e-9, float("nan"), float("inf")):
         with pytest.raises(InvalidParameter, match="min_segment_length"):
             FingerScaler(robot, {"index": good}, min_segment_length=bad)

@@ -231,7 +231,9 @@ class QPConfig(Config):
             hand, 5 iterations per frame) tips 0.28 against 0.66 mm, all finger points 3.8
             against 2.3 mm, since the turned wrist carries the MCPs and PIPs, which no task
             holds, off their targets. Errors are then measured in that frame
-            (:meth:`~qpretarget.control.Controller.reached_points`).
+            (:meth:`~qpretarget.control.Controller.reached_points`). A floating hand
+            (:attr:`~qpretarget.models.RobotModel.floating_base`) always tracks in the
+            world: its base's six joints are solved with the fingers.
 
     Example:
         >>> config = QPConfig(solver="quadprog", coupling="hard",
@@ -270,7 +272,12 @@ class QPConfig(Config):
 
 
 def _resolve_point_frame(robot: RobotModel, point_frame: str) -> str:
-    """The point frame, checked against the robot (the values are checked by QPConfig)."""
+    """The point frame, checked against the robot (the values are checked by QPConfig).
+
+    A floating hand tracks its points in the world: its base's six joints are unknowns of
+    the same QP, as dex-retargeting solves its dummy free joint with the fingers."""
+    if robot.floating_base:
+        return "world"
     if point_frame == "world" and robot.has_arm:
         raise InvalidParameter(
             f"{{option}}='world' is for a hand without an arm; {robot.name} has an arm, whose "
@@ -366,7 +373,7 @@ class QPController(Controller):
         self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         self._points = np.array([task.keypoint for task in self.point_tasks], dtype=int)
         # The frame of the point targets when it is fixed (world): the palm at home.
-        self._anchor = robot.home_hand_pose() if frame == "world" else None
+        self._anchor = robot.home_frame_pose() if frame == "world" else None
         self.palm_task = PalmPoseTask(robot, position_cost=config.palm_position_cost,
                                       orientation_cost=config.palm_orientation_cost, gain=gain,
                                       lm_damping=lm_damping)
