@@ -372,7 +372,7 @@ class RobotModel:
     name: str
     model: mujoco.MjModel
     keypoint_map: KeypointMap
-    sites: list[KeypointSite] = field(init=False)
+    sites: list[KeypointSite | None] = field(init=False)
     hand_body: str = field(init=False)
     xml_path: Path | None = None
     #: The MJCF text this model was compiled from, when it was not one file as it stands
@@ -421,7 +421,7 @@ class RobotModel:
             joints = self._chain_joints(self.hand_body_id, tip_body, include_last=True)
             if joints.size == 0:
                 raise InvalidKeypointMap(
-                    f"The {finger} tip sits on body {self.sites[tip].body!r},"  # type: ignore[union-attr]
+                    f"The {finger} tip sits on body {model.body(tip_body).name!r},"
                     f" which no joint separates from the hand frame {self.hand_body!r}. Check "
                     "that the tip is mapped to the distal body and the hand frame to the palm.")
             self.finger_qpos[finger] = joints
