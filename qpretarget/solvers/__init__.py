@@ -40,3 +40,26 @@ from .registry import make_backend as make_backend
 from .registry import register_backend as register_backend
 from .registry import registered_backend as registered_backend
 from .registry import unregister_backend as unregister_backend
+
+__all__ = [
+    "BACKENDS",
+    "INFINITE_BOUND",
+    "SOLVERS_TAKING_DEPENDENT_EQUALITIES",
+    "Capabilities",
+    "DeclaredValues",
+    "HierarchicalIKSolver",
+    "HierarchyResult",
+    "IKSolver",
+    "QPBackend",
+    "QPResult",
+    "SolverNames",
+    "backend_capabilities",
+    "backend_class",
+    "installed_solvers",
+    "make_backend",
+    "register_backend",
+    "registered_backend",
+    "solve_hierarchy",
+    "solve_ik",
+    "unregister_backend",
+]
