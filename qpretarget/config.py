@@ -105,6 +105,10 @@ def keypoint_map_to_dict(kmap: Any) -> dict[str, Any]:
                             "keypoints": json_data("keypoint_map", kmap.entries)}
     if kmap.description:
         data["description"] = kmap.description
+    if getattr(kmap, "floating_base", False):
+        data["floating_base"] = True
+    if getattr(kmap, "model", None):
+        data["model"] = kmap.model
     return data
 
 

@@ -68,6 +68,9 @@ BUILTIN_MAPS: dict[str, str] = {
     "shadow_hand_menagerie": "shadow_hand_menagerie.json",
     "shadow_hand_menagerie_left": "shadow_hand_menagerie_left.json",
     "allegro_hand_menagerie": "allegro_hand_menagerie.json",
+    "allegro_hand_dex_urdf": "allegro_hand_dex_urdf.json",
+    "leap_hand_dex_urdf": "leap_hand_dex_urdf.json",
+    "inspire_hand_dex_urdf": "inspire_hand_dex_urdf.json",
 }
 
 #: Joints this close to a limit (as a fraction of the range) are moved inside it for the

@@ -112,13 +112,11 @@ def test_the_command_line_takes_a_dex_retargeting_config_as_the_keypoint_map(
     sequence = read_keypoints(shared_file("data", "human_hand_video_landmarks.npz"))
     write_keypoints(tmp_path / "in.npz", KeypointSequence(sequence.t[:60],
                                                           sequence.keypoints[:60]))
-    # A config beside its URDFs, as a user keeps them: urdf_path relative to its folder.
-    config = tmp_path / "allegro.yml"
-    config.write_text(dex_config("allegro").read_text().replace(
-        "urdf_path: allegro_hand/", f"urdf_path: {dex_urdf_dir()}/allegro_hand/"))
+    # The config as it ships, its urdf_path relative to the folder of dex-urdf's hands.
     completed = subprocess.run(
         [sys.executable, "-m", "qpretarget", "retarget", str(tmp_path / "in.npz"), "-o",
-         str(tmp_path / "out.npz"), "--keypoint-map", str(config), "--quiet"],
+         str(tmp_path / "out.npz"), "--keypoint-map", str(dex_config("allegro")),
+         "--urdf-dir", str(dex_urdf_dir()), "--quiet"],
         capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert completed.returncode == 0, completed.stderr
     with np.load(tmp_path / "out.npz") as out:
@@ -134,3 +132,69 @@ def _assets(archive_bytes) -> dict:
 
     archive = zipfile.ZipFile(io.BytesIO(archive_bytes.tobytes()))
     return {name: archive.read(name) for name in archive.namelist()}
+
+
+#: The dex-urdf right hands with a shipped map (qpretarget/maps/*_hand_dex_urdf.json): their
+#: driven fingers, joints, and bounds on the mean fingertip error of the first 300 frames
+#: with qp-weighted, over all tips and over the tips of the fingers but the thumb [mm]
+#: (measured 5.5 / 0.4, 3.6 / 1.1 and 10.4 / 10.5: each Inspire finger moves with one
+#: joint (its intermediate joint follows the proximal one) and cannot spread; the thumbs of
+#: Allegro and LEAP cannot follow the human's as closely as their fingers).
+DEX_URDF_MAPS = {
+    "allegro": (("thumb", "index", "middle", "ring"), 16, 8.0, 2.5),
+    "leap": (("thumb", "index", "middle", "ring"), 16, 6.0, 2.5),
+    "inspire": (("thumb", "index", "middle", "ring", "little"), 12, 14.0, 14.0),
+}
+
+
+def dex_urdf(hand: str):
+    return dex_urdf_dir() / f"{hand}_hand" / f"{hand}_hand_right.urdf"
+
+
+@pytest.mark.parametrize("hand", sorted(DEX_URDF_MAPS))
+def test_a_dex_urdf_hand_picks_its_shipped_map_and_retargets_the_real_landmarks(
+        hand, landmarks, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo's mesh warnings go to a log file in the cwd
+    fingers, nq, tips_mm, finger_tips_mm = DEX_URDF_MAPS[hand]
+    robot = load_model(str(dex_urdf(hand)))
+    assert robot.keypoint_map.source.endswith(f"{hand}_hand_dex_urdf.json")
+    assert not robot.floating_base and robot.side == "right"
+    assert robot.fingers == fingers and robot.nq == nq
+    assert robot.palm_points == (0, 5, 9, 13, 17)[:len(fingers)]
+    # A hand at its initial configuration: the MCPs in a row across the palm, the wrist
+    # below them and every tip farther from the wrist than its MCP.
+    points = robot.hand_frame_keypoints()
+    wrist, mcps = points[0], points[[5, 9, 13, 17][:len(fingers) - 1]]
+    across = mcps[-1] - mcps[0]
+    assert np.linalg.norm(np.cross(across, mcps[1] - mcps[0])) < 0.1 * np.dot(across, across)
+    assert np.linalg.norm(np.cross(across, wrist - mcps[0])) > 0.5 * np.dot(across, across)
+    for finger in fingers:
+        chain = robot.finger_points(finger)
+        assert np.linalg.norm(points[chain[-1]] - wrist) > np.linalg.norm(
+            points[chain[0]] - wrist) + 0.02
+    result = Retargeter(robot, controller="qp-weighted").run(*landmarks)
+    summary = summarize(result)
+    assert summary.joint_limit_violations == 0 and summary.failed_solves == 0
+    assert summary.coupling_residual_rad < 1e-6
+    assert summary.fingertips_mm < tips_mm
+    tips = [robot.finger_points(finger)[-1] for finger in fingers[1:]]
+    rows = np.all(np.isfinite(result.desired[:, tips]), axis=(1, 2))
+    errors = np.linalg.norm(result.desired[rows][:, tips] - result.robot_points[rows][:, tips],
+                            axis=2)
+    assert 1000.0 * errors.mean() < finger_tips_mm
+
+
+def test_the_dex_urdf_maps_name_bodies_of_their_own_hand_only() -> None:
+    """So that each hand's map is picked automatically: no other hand file of ../shared
+    (the dex-urdf URDFs, the Menagerie MJCFs) has all the bodies a map names."""
+    from xml.etree import ElementTree
+
+    from qpretarget.urdf import urdf_links
+
+    hands = {path: set(urdf_links(path)) for path in dex_urdf_dir().glob("*/*.urdf")}
+    for path in shared_file("models").glob("*/*_hand.xml"):
+        hands[path] = {body.get("name") for body in ElementTree.parse(path).iter("body")}
+    for hand in DEX_URDF_MAPS:
+        kmap = KeypointMap.load(f"{hand}_hand_dex_urdf")
+        bodies = {spec["body"] for spec in kmap.entries.values()} | {kmap.hand_frame}
+        assert [path for path, names in hands.items() if bodies <= names] == [dex_urdf(hand)]
