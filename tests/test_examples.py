@@ -40,6 +40,7 @@ def _run(script: str, *args: str, cwd: Path | None = None, **env: str | None):
     ("arm_hand_ur10_shadow.py", ["--duration", "2"]),
     ("compare_solvers.py", ["--duration", "1"]),
     ("plain_mink_pipeline.py", ["--frames", "30"]),
+    ("extend_controller.py", []),
 ])
 def test_example_runs_headless(script, extra):
     completed = _run(script, "--headless", *extra)
