@@ -612,8 +612,9 @@ class RobotModel:
     def home_frame_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and rotation (3, 3) of the fixed frame that world-frame
         point targets are given in: the hand frame at ``initial_q()``
-        (:meth:`home_hand_pose`), or, for a floating hand, its root body there (the
-        frame dex-retargeting gives its targets in).
+        (:meth:`home_hand_pose`), or, for a floating hand, the world itself, the frame its
+        base's joints move it in: a URDF's root link (where dex-retargeting gives its
+        targets), also when MuJoCo merges a root link named ``world`` into its world.
 
         Example:
             >>> robot = load_model("shadow_hand")
@@ -622,10 +623,7 @@ class RobotModel:
         """
         if not self.floating_base:
             return self.home_hand_pose()
-        data = mujoco.MjData(self.model)
-        self.forward(data, self.initial_q())
-        body = int(self.model.jnt_bodyid[0])
-        return data.xpos[body].copy(), data.xmat[body].reshape(3, 3).copy()
+        return np.zeros(3), np.eye(3)
 
     def initial_q(self) -> np.ndarray:
         """The start configuration: the ``home`` keyframe, else ``qpos0`` moved inside limits.

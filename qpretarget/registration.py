@@ -397,17 +397,26 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
 OPERATOR_TO_MANO = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, written out (numpy's general one costs more than the
+    arithmetic on a reading's path)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 def wrist_frame(points: ArrayLike) -> np.ndarray:
     r"""The hand's frame from three palm points alone: dex-retargeting's convention.
 
     With the wrist :math:`w` (keypoint 0), the index and middle MCPs (5, 9): :math:`n` is
-    the normal of their plane (the smallest singular vector of the centred points), the
-    :math:`x` axis the wrist-to-middle-MCP direction :math:`w - m_9` made normal to
-    :math:`n`, and :math:`z = x 	imes n`, its sign chosen so that :math:`z` points from
-    the middle MCP toward the index MCP (the sign of :math:`n` follows). Returns the
-    columns :math:`[x, n, z]` (3, 3), a proper rotation. The frame is the one
-    dex-retargeting's position retargeting takes its human points in, so that a hand run
-    as it runs it (a floating base, no palm points) sees the same targets.
+    the normal of their plane, the :math:`x` axis the wrist-to-middle-MCP direction
+    :math:`w - m_9` made normal to :math:`n`, and :math:`z = x \times n`, its sign chosen
+    so that :math:`z` points from the middle MCP toward the index MCP (the sign of
+    :math:`n` follows). Returns the columns :math:`[x, n, z]` (3, 3), a proper rotation.
+    The frame is the one dex-retargeting's position retargeting takes its human points
+    in, so that a hand run as it runs it (a floating base, no palm points) sees the same
+    targets. (dex-retargeting fits the plane by an SVD of the three centred points; for
+    three points that plane holds all of them, and its normal is the cross product of two
+    of their differences, which is what is computed here.)
 
     Raises:
         DegeneratePointSet: The three points are (nearly) on one line.
@@ -420,20 +429,20 @@ def wrist_frame(points: ArrayLike) -> np.ndarray:
         (True, 1.0)
     """
     array = _points(points, "hand")
-    palm = array[[0, 5, 9]]
-    x_vector = palm[0] - palm[2]
-    centred = palm - palm.mean(axis=0)
-    _, singular, vh = np.linalg.svd(centred)
-    normal = vh[2]
-    x_axis = x_vector - (x_vector @ normal) * normal
-    x_norm = float(np.linalg.norm(x_axis))
-    if not singular[1] > 1e-9 * max(singular[0], 1e-300) or x_norm < 1e-12:
+    wrist, index, middle = array[0], array[5], array[9]
+    normal = _cross(index - wrist, middle - wrist)
+    normal_size = float(np.sqrt(normal @ normal))
+    x_vector = wrist - middle
+    scale = float(np.sqrt(x_vector @ x_vector)) * float(np.linalg.norm(index - wrist))
+    if not normal_size > 1e-9 * scale:
         raise DegeneratePointSet(
             "The wrist and the index and middle MCPs are on one line; their plane, which "
             "fixes the hand's frame, is not defined.")
-    x_axis = x_axis / x_norm
-    z_axis = np.cross(x_axis, normal)
-    if z_axis @ (centred[1] - centred[2]) < 0.0:
+    normal = normal / normal_size
+    x_axis = x_vector - (x_vector @ normal) * normal
+    x_axis = x_axis / float(np.sqrt(x_axis @ x_axis))
+    z_axis = _cross(x_axis, normal)
+    if z_axis @ (index - middle) < 0.0:
         normal, z_axis = -normal, -z_axis
     return np.stack([x_axis, normal, z_axis], axis=1)
 

@@ -267,3 +267,66 @@ def test_point_frame_world_reaches_the_qp_rows_and_their_errors(tmp_path, capsys
 def test_bench_step_refuses_the_point_frame(capsys):
     assert main(["bench", "--point-frame", "world", "step", "--quick"]) == 2
     assert "--point-frame: options of `qpretarget bench stream`" in capsys.readouterr().err
+
+
+# --- the per-hand comparison with dex-retargeting (`bench --model CONFIG.yml`) ------------
+
+def _dex_missing() -> str | None:
+    from qpretarget.apps.peers import dex_retargeting_available
+
+    return dex_retargeting_available()
+
+
+def _allegro_config():
+    from conftest import shared_file
+
+    return shared_file("peers", "dex_retargeting_configs", "offline_allegro_hand_right.yml")
+
+
+def test_bench_takes_a_dex_config_and_runs_the_hand_comparison(tmp_path, capsys,
+                                                               monkeypatch):
+    """Without the peer (--no-peers, or dex-retargeting absent) our rows still run."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "hand.json"
+    assert main(["bench", "--model", str(_allegro_config()), "--frames", "12", "--no-peers",
+                 "--iterations", "2", "--json", str(path), "--out", str(tmp_path / "o")]) == 0
+    printed = capsys.readouterr().out
+    assert "allegro_hand_right: 12 frames" in printed and "summary" in printed
+    document = json.loads(path.read_text())
+    assert document["benchmark"] == "dex-hands" and len(document["hands"]) == 1
+    rows = document["hands"][0]["rows"]
+    assert [(row["controller"], row["steps_per_frame"], row["defaults"]) for row in rows][0] \
+        == ("qp-weighted", 2.0, False)
+    assert rows[1]["defaults"] and rows[0]["input_max_diff_m"] == 0.0
+    assert {p.name for p in (tmp_path / "o").iterdir()} == {"bench.md", "bench.json"}
+    # The stream benchmark's options that do not apply are refused.
+    assert main(["bench", "--model", str(_allegro_config()), "--point-frame", "world"]) == 2
+    assert "per-hand comparison" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(_dex_missing() is not None,
+                    reason=f"dex-retargeting is not installed: {_dex_missing()} (or "
+                    "`pip install -e .[peers]`)")
+def test_bench_compares_with_dex_on_the_hand_of_a_urdf(tmp_path, capsys, monkeypatch):
+    from conftest import shared_file
+
+    monkeypatch.chdir(tmp_path)
+    urdf = shared_file("peers", "dex_urdf", "robots", "hands", "inspire_hand",
+                       "inspire_hand_right.urdf")
+    # The configs are looked up in the shared folder: $QPRETARGET_SHARED, ../shared, shared.
+    monkeypatch.setenv("QPRETARGET_SHARED", str(shared_dir()))
+    path = tmp_path / "inspire.json"
+    # The URDF's config is found by its file name (--dex-config would name it).
+    assert main(["bench", "--model", str(urdf), "--frames", "21", "--json", str(path)]) == 0
+    assert "goal " in capsys.readouterr().out
+    assert main(["bench", "--model", str(urdf), "--dex-config", str(_allegro_config()),
+                 "--dex-config", str(_allegro_config())]) == 2
+    assert "--model goes with one --dex-config" in capsys.readouterr().err
+    hand = json.loads(path.read_text())["hands"][0]
+    rows = {row["label"]: row for row in hand["rows"]}
+    ours, dex = rows["qp-weighted/daqp, 1 step/frame"], rows["dex-position"]
+    assert ours["steps_per_frame"] == 1.0 and dex["steps_per_frame"] is None
+    assert dex["speedup"] == 1.0 and ours["speedup"] > 0
+    assert ours["coupling_residual"] < 1e-6 and ours["violations"] == 0
+    assert all(row["input_max_diff_m"] == 0.0 for row in hand["rows"])
+    assert [goal["goal"] for goal in hand["goals"]][0].startswith(">= 10x")

@@ -190,3 +190,106 @@ def test_the_stream_benchmark_runs_the_peers_beside_our_controllers(menagerie_sh
         assert rows["qp-weighted"]["tip_error_mm"] < rows[name]["tip_error_mm"]
     assert rows["qp-weighted"]["violations"] == 0
     assert any(note.startswith("dex-position: qp-weighted/daqp is") for note in report.notes)
+
+
+# --- any hand against dex-retargeting's position retargeting, each with its own config ---
+
+from qpretarget.apps.peers import dex_hands  # noqa: E402
+
+#: Frames of the real stream the per-hand tests use (of 621).
+HAND_FRAMES = 60
+
+
+def _hand_config(hand: str):
+    return shared_file("peers", "dex_retargeting_configs", dex_hands.DEX_HAND_CONFIGS[hand])
+
+
+@functools.cache
+def _hand_stream(config: str):
+    return dex_hands.record_hand_stream(config, frames=HAND_FRAMES)
+
+
+@functools.cache
+def _hand_report(config: str):
+    return dex_hands.compare_hand(_hand_stream(config))
+
+
+def test_the_config_of_a_urdf_is_found_by_its_file_name(tmp_path):
+    config = _hand_config("allegro")
+    urdf = shared_file("peers", "dex_urdf", "robots", "hands", "allegro_hand",
+                       "allegro_hand_right.urdf")
+    # The position config (offline_*), not the vector one (teleop_*) that names it too.
+    assert dex_hands.find_dex_config(str(urdf), search=config.parent) == config
+    assert dex_hands.find_dex_config(tmp_path / "allegro_hand_right.xml",
+                                     search=config.parent) == config
+    assert dex_hands.find_dex_config(str(config)) == config
+    assert dex_hands.find_dex_config("shadow_hand") is None
+    assert dex_hands.find_dex_config(tmp_path / "right_hand.xml", search=config.parent) is None
+    assert dex_hands.find_dex_config("shadow_hand", dex_config=config) == config
+    with pytest.raises(InvalidParameter, match="No such"):
+        dex_hands.find_dex_config(None, dex_config=tmp_path / "missing.yml")
+
+
+def test_the_hand_stream_is_the_readings_in_dex_retargetings_wrist_frame(tmp_path,
+                                                                        monkeypatch):
+    from qpretarget.registration import wrist_frame_transform
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo's mesh warnings go to a log file in the cwd
+    stream = _hand_stream(str(_hand_config("allegro")))
+    assert stream.robot.floating_base and stream.alpha == 1.0 and len(stream) == HAND_FRAMES
+    assert stream.human_indices == (4, 8, 12, 16, 2, 6, 10, 14)
+    # No filter, no scaling: each frame's targets are the reading in the wrist frame.
+    for keypoints, points in zip(stream.keypoints[:5], stream.hand_points[:5], strict=True):
+        np.testing.assert_allclose(points, wrist_frame_transform(keypoints).apply(keypoints),
+                                   atol=1e-12)
+
+
+def test_without_dex_the_hand_comparison_runs_ours_and_says_how_to_install(tmp_path,
+                                                                          monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "dex_retargeting.retargeting_config", None)
+    stream = _hand_stream(str(_hand_config("allegro")))
+    report = dex_hands.compare_hand(stream, defaults=False)
+    assert [row["controller"] for row in report.rows] == ["qp-weighted"]
+    assert report.rows[0]["speedup"] is None and dex_hands.goals(report.rows) == []
+    assert any("peer skipped" in note and "pip install" in note for note in report.notes)
+
+
+@needs_dex
+@pytest.mark.parametrize("hand", ["allegro", "inspire"])
+def test_ours_and_dex_see_identical_targets_on_the_same_hand(hand, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    config = str(_hand_config(hand))
+    stream, report = _hand_stream(config), _hand_report(config)
+    ours, defaults, peer = report.runs
+    assert [run.method for run in report.runs] == ["qp-weighted", "qp-weighted",
+                                                    "dex-position"]
+    assert ours.steps_per_frame.tolist() == [1] * HAND_FRAMES and defaults.defaults
+    # Identical input: our Retargeter's targets each frame are the recorded ones, and dex's
+    # ref_value is exactly their rows of its target links.
+    assert np.array_equal(ours.inputs, stream.hand_points)
+    assert np.array_equal(defaults.inputs, stream.hand_points)
+    assert np.array_equal(peer.inputs, stream.hand_points[:, list(stream.human_indices)])
+    assert all(row["input_max_diff_m"] == 0.0 for row in report.rows)
+    # Both measured in the same frame: dex's own kinematics of its links are ours, its root
+    # frame is our home frame (not so on the Shadow URDF, whose root link is turned 90 deg).
+    dex_row = report.rows[2]
+    assert dex_row["dex_fk_residual_mm"] < 1e-6 and dex_row["root_frame_rotation_deg"] < 1e-3
+    assert peer.settings["urdf_limits_max_diff_rad"] < 1e-9
+    for row in report.rows:
+        for key in ("median_us", "p99_us", "tip_error_mm", "targets_error_mm",
+                    "max_violation_rad", "coupling_residual", "smoothness", "speedup"):
+            assert np.isfinite(row[key]), (row["label"], key)
+        assert row["median_us"] > 0 and row["timed_frames"] == HAND_FRAMES - 3
+    for row in report.rows[:2]:
+        assert row["violations"] == 0 and row["coupling_residual"] < 1e-6
+        assert np.isfinite(row["update_median_us"]) and row["update_median_us"] > 0
+    # dex widens its bounds by 1e-3 rad; the Inspire's mimic joints (multipliers above 1)
+    # carry that further (measured 1.3e-3 rad). Its mimic law holds (its adaptor).
+    assert dex_row["max_violation_rad"] <= 2e-3 and dex_row["coupling_residual"] < 1e-6
+    assert dex_row["speedup"] == 1.0
+    assert len(dex_hands.goals(report.rows)) == 4
+    if hand == "inspire":
+        assert len(stream.robot.joint_couplings) == 6
+    text = dex_hands.format_hand_report(report)
+    assert "dex-position" in text and "goal " in text

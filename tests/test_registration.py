@@ -336,3 +336,35 @@ def test_collinearity_is_judged_relative_to_the_spread(scale: float) -> None:
     line[2, 1] = 1e-4 * scale
     fit = umeyama(line, line)
     np.testing.assert_allclose(fit.apply(line), line, atol=1e-9 * scale)
+
+
+def test_the_wrist_frame_is_dex_retargetings_convention_and_turns_with_the_hand() -> None:
+    """x from the middle MCP to the wrist (in the palm plane), n the palm's normal, z from
+    the middle toward the index MCP; a rotated reading gives the rotated frame."""
+    from scipy.spatial.transform import Rotation
+
+    from qpretarget.exceptions import DegeneratePointSet
+    from qpretarget.registration import OPERATOR_TO_MANO, wrist_frame, wrist_frame_transform
+
+    rng = np.random.default_rng(3)
+    points = rng.normal(scale=0.05, size=(21, 3))
+    frame = wrist_frame(points)
+    np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-12)
+    assert np.linalg.det(frame) == pytest.approx(1.0)
+    x, normal, z = frame.T
+    wrist, index, middle = points[0], points[5], points[9]
+    assert abs(normal @ (index - wrist)) < 1e-12 and abs(normal @ (middle - wrist)) < 1e-12
+    assert x @ (wrist - middle) > 0 and z @ (index - middle) > 0
+    turn = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
+    np.testing.assert_allclose(wrist_frame(points @ turn.T + 0.2), turn @ frame, atol=1e-12)
+    # The transform puts the wrist at the origin and is the same for the turned reading.
+    transform = wrist_frame_transform(points)
+    np.testing.assert_allclose(transform.apply(points[0]), 0.0, atol=1e-15)
+    np.testing.assert_allclose(transform.apply(points),
+                               (points - wrist) @ frame @ OPERATOR_TO_MANO, atol=1e-15)
+    np.testing.assert_allclose(wrist_frame_transform(points @ turn.T).apply(points @ turn.T),
+                               transform.apply(points), atol=1e-12)
+    line = points.copy()
+    line[5], line[9] = wrist + [0.1, 0.0, 0.0], wrist + [0.2, 0.0, 0.0]
+    with pytest.raises(DegeneratePointSet, match="on one line"):
+        wrist_frame(line)

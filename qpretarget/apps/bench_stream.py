@@ -40,7 +40,10 @@ each block is not timed, as it measures the switch between rows (cold caches). T
 those of whatever the machine is doing: read the ratios more than the microseconds.
 
 Peers (dex-retargeting, from ``qpretarget.apps.peers`` when installed) run after our rows on the
-same ``hand_points``, timed by their own loop, and are converted to the same columns.
+same ``hand_points``, timed by their own loop, and are converted to the same columns. That
+compares on the Menagerie Shadow Hand; on any hand dex-retargeting has a position config for
+(``qpretarget bench --model CONFIG.yml``, or a URDF whose config is found),
+:mod:`qpretarget.apps.peers.dex_hands` runs the per-hand comparison instead.
 
 With ``preset`` (``qpretarget bench stream --preset paper``) the CLIK rows run the preset's
 configuration (:data:`~qpretarget.config.CLIK_PRESETS`, e.g.

@@ -72,11 +72,16 @@ def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> Non
                         "flags given override its values (default: none, the defaults "
                         "shown here)")
     parser.add_argument("--model", default=None,
-                        help="built-in model name (shadow_hand, shadow_ur10) or an MJCF path "
+                        help="built-in model name (shadow_hand, shadow_ur10), an MJCF path "
+                        "(.xml) or a URDF path (.urdf) "
                         f"(default: {RetargeterConfig.model})")
     parser.add_argument("--keypoint-map", default=None,
-                        help="keypoint map: a shipped map's name or a JSON file (default: the "
+                        help="keypoint map: a shipped map's name, a JSON file, or a "
+                        "dex-retargeting YAML config (which loads its own URDF) (default: the "
                         "model's keypoint-named sites, or the shipped map that fits it)")
+    parser.add_argument("--urdf-dir", default=None, metavar="DIR",
+                        help="the folder a dex-retargeting config's urdf_path starts from, as "
+                        "dex-retargeting's set_default_urdf_dir (default: the config's folder)")
     parser.add_argument("--controller", default=None,
                         help=f"one of {', '.join(sorted(CONTROLLERS))} (default: "
                         f"{RetargeterConfig.controller}; the paper's baseline is "
@@ -212,8 +217,19 @@ def _run_config(args: argparse.Namespace, hpe_t, preset: bool = True):
     refused = _options_not_taken(controller, params)
     if refused is not None:
         raise refused
+    keypoint_map = args.keypoint_map
+    if getattr(args, "urdf_dir", None) is not None:
+        if keypoint_map is None or Path(keypoint_map).suffix.lower() not in (".yml", ".yaml"):
+            raise InvalidParameter("--urdf-dir is where a dex-retargeting config's urdf_path "
+                                   "starts: give the config with --keypoint-map CONFIG.yml.")
+        from ..config import keypoint_map_to_dict
+        from ..models import KeypointMap
+
+        # The map as data, its URDF resolved: the run's settings rebuild it anywhere.
+        keypoint_map = keypoint_map_to_dict(KeypointMap.from_dex_retargeting(
+            keypoint_map, urdf_dir=args.urdf_dir))
     changes = {key: value for key, value in (
-        ("model", args.model), ("keypoint_map", args.keypoint_map),
+        ("model", args.model), ("keypoint_map", keypoint_map),
         ("controller", args.controller), ("alpha", args.alpha),
         ("control_rate", args.control_rate), ("hand", args.hand),
         ("strict", args.strict)) if value is not None}
@@ -490,7 +506,9 @@ def _bench_step(args: argparse.Namespace) -> int:
         ("--controller", args.controller), ("--frames", args.frames is not None),
         ("--iterations", args.iterations != DEFAULT_ITERATIONS), ("--no-peers", args.no_peers),
         ("--out", args.out), ("--point-frame", args.point_frame != "hand"),
-        ("--preset", getattr(args, "preset", None) is not None)) if given]
+        ("--preset", getattr(args, "preset", None) is not None),
+        ("--dex-config", getattr(args, "dex_config", None)),
+        ("--dex-urdf-dir", getattr(args, "dex_urdf_dir", None))) if given]
     if stream_only:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench step`.")
@@ -525,7 +543,9 @@ def _bench_robust(args: argparse.Namespace) -> int:
 
     stream_only = [flag for flag, given in (
         ("--iterations", args.iterations != DEFAULT_ITERATIONS), ("--no-peers", args.no_peers),
-        ("--out", args.out), ("--point-frame", args.point_frame != "hand")) if given]
+        ("--out", args.out), ("--point-frame", args.point_frame != "hand"),
+        ("--dex-config", getattr(args, "dex_config", None)),
+        ("--dex-urdf-dir", getattr(args, "dex_urdf_dir", None))) if given]
     if stream_only:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench robust`.")
@@ -636,6 +656,9 @@ def _bench_stream(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     # --frames wins over --quick; 0 is a bad value, not "unset".
     frames = args.frames if args.frames is not None else (QUICK_FRAMES if args.quick else None)
+    configs = _dex_hand_configs(args)
+    if configs:
+        return _bench_dex_hands(args, configs, frames, started)
     stream = record_stream(args.model, frames=frames)
     report = bench_stream(stream, controllers=args.controller, solvers=args.solver,
                           iterations=args.iterations, peers=not args.no_peers,
@@ -669,15 +692,20 @@ def _add_stream_options(parser: argparse.ArgumentParser, subcommand: bool = Fals
     parser.add_argument("--model", default=default(None),
                         help="built-in model name or MJCF path (default: the real Shadow Hand "
                         "of $QPRETARGET_SHARED or ../shared, else shadow_hand on a synthetic "
-                        "stream); with an arm (shadow_ur10) the palm targets drive it")
+                        "stream); with an arm (shadow_ur10) the palm targets drive it. A "
+                        "dex-retargeting position config (.yml), or a URDF/MJCF whose config "
+                        "is found (--dex-config, or the config in ../shared/peers/"
+                        "dex_retargeting_configs naming its file), runs the per-hand "
+                        "comparison with dex-retargeting instead")
     parser.add_argument("--solver", action="append", default=default(None),
                         help="QP solver (repeatable; default: the installed ones of daqp, "
                         "osqp, proxqp, quadprog)")
     parser.add_argument("--controller", action="append", default=default(None),
                         help="controller (repeatable; default: every registered one)")
-    parser.add_argument("--iterations", type=int, default=default(DEFAULT_ITERATIONS),
+    parser.add_argument("--iterations", type=int,
+                        default=default(_DefaultIterations(DEFAULT_ITERATIONS)),
                         help="control steps per HPE frame (dt = 1 / (rate * iterations)) "
-                        f"(default: {DEFAULT_ITERATIONS})")
+                        f"(default: {DEFAULT_ITERATIONS}; 1 in the per-hand comparison)")
     parser.add_argument("--frames", type=int, default=default(None),
                         help="use only the first N frames of the stream (default: all)")
     parser.add_argument("--quick", action="store_true", default=default(False),
@@ -693,7 +721,77 @@ def _add_stream_options(parser: argparse.ArgumentParser, subcommand: bool = Fals
     parser.add_argument("--json", default=default(None),
                         help="write the report as JSON (default: none)")
     parser.add_argument("--out", default=default(None),
-                        help="folder for bench.md, bench.json and bench.png (default: none)")
+                        help="folder for bench.md, bench.json and bench.png (the per-hand "
+                        "comparison: bench.md and bench.json) (default: none)")
+    parser.add_argument("--dex-config", action="append", default=default(None),
+                        metavar="FILE.yml",
+                        help="compare on this dex-retargeting position config's hand "
+                        "(repeatable: one hand after the other; with --model, one config "
+                        "for that model) (default: none)")
+    parser.add_argument("--dex-urdf-dir", default=default(None), metavar="DIR",
+                        help="the folder the configs' urdf_path is relative to (default: the "
+                        "config's folder, else the dex_urdf/robots/hands beside it or in "
+                        "the shared folder)")
+
+
+class _DefaultIterations(int):
+    """The default of ``--iterations``, told apart from the same number given: the
+    per-hand comparison takes one step per frame unless ``--iterations`` is given."""
+
+
+def _dex_hand_configs(args: argparse.Namespace) -> list[Path]:
+    """The dex-retargeting configs of a per-hand comparison (none: the stream benchmark)."""
+    from .peers.dex_hands import find_dex_config
+
+    given = list(getattr(args, "dex_config", None) or [])
+    if len(given) > 1:
+        if args.model is not None:
+            raise InvalidParameter("--model goes with one --dex-config; give one, or leave "
+                                   "--model out to compare on each config's own URDF.")
+        return [p for p in (find_dex_config(None, config) for config in given) if p]
+    found = find_dex_config(args.model, given[0] if given else None)
+    return [found] if found is not None else []
+
+
+def _bench_dex_hands(args: argparse.Namespace, configs: list[Path], frames: int | None,
+                     started: float) -> int:
+    """``qpretarget bench --model CONFIG.yml``: ours and dex-retargeting on each hand."""
+    from .bench import write_json
+    from .peers.dex_hands import bench_dex_hands, document, format_hand_report, summary_table
+
+    refused = [flag for flag, given in (("--point-frame", args.point_frame != "hand"),
+                                        ("--preset", args.preset is not None)) if given]
+    if refused:
+        raise InvalidParameter(f"{', '.join(refused)}: options of the stream benchmark, not "
+                               "of the per-hand comparison (a floating hand's targets are "
+                               "in its wrist frame).")
+    model = args.model if args.model and Path(args.model).suffix.lower() in (
+        ".urdf", ".xml") else None
+    steps = 1 if isinstance(args.iterations, _DefaultIterations) else args.iterations
+    print(f"qpretarget bench (per hand, against dex-retargeting's position retargeting): "
+          f"{len(configs)} hand(s), {steps} control step(s) per frame for "
+          f"{', '.join(args.controller or ['qp-weighted'])}, and a Retargeter at its "
+          "defaults; same input (the wrist-frame targets), no filter")
+    reports = bench_dex_hands(configs, model, frames, urdf_dir=args.dex_urdf_dir,
+                              controllers=args.controller, solvers=args.solver,
+                              steps_per_frame=steps, peer=not args.no_peers)
+    parts = [format_hand_report(report) for report in reports]
+    parts.append("summary (ours: the first controller row):\n\n" + summary_table(reports) + "\n")
+    text = "\n".join(parts)
+    print(text, end="")
+    if args.no_peers:
+        print("note: peer skipped: --no-peers")
+    wall = time.perf_counter() - started
+    if args.json:
+        print(f"wrote {write_json(document(reports, wall), args.json)}")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench.md").write_text(text, encoding="utf-8")
+        written = [out / "bench.md", write_json(document(reports, wall), out / "bench.json")]
+        print("wrote " + ", ".join(str(path) for path in written))
+    print(f"wall time {time.perf_counter() - started:.1f} s")
+    return 0
 
 
 def _default_bench_models() -> list[str]:

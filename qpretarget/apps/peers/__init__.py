@@ -1,5 +1,10 @@
 """Peer retargeting libraries, run on the same target stream as our controllers and measured.
 
+:mod:`.dex_retargeting`: dex-retargeting on the Menagerie Shadow Hand with our scaled targets
+(the stream benchmark's peer rows); :mod:`.dex_hands`: any hand dex-retargeting has a
+position config for, in its wrist frame, each method on the config's URDF
+(``qpretarget bench --model CONFIG.yml``).
+
 Example:
     >>> from qpretarget.apps.peers import DEX_RETARGETING_METHODS
     >>> DEX_RETARGETING_METHODS
