@@ -9,6 +9,7 @@ that); it asserts that the instrument reports whatever happens, exactly.
 from __future__ import annotations
 
 import json
+import mmap
 
 import numpy as np
 import pytest
@@ -82,7 +83,13 @@ class LeakingController(Controller):
         self.kept = []
 
     def step(self, q, targets, dt):
-        self.kept.append(np.ones(200_000, dtype=np.uint8))  # ones: the pages are touched
+        # Pages of a private mapping of its own, written: new anonymous resident memory
+        # whatever the heap holds free (glibc serves a 0.2 MB array from freed heap once
+        # earlier tests have raised its mmap threshold, and the resident size would not
+        # grow: the full suite failed so).
+        leak = mmap.mmap(-1, 200_000, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        leak.write(b"\x01" * 200_000)
+        self.kept.append(leak)
         return self.robot.initial_q()
 
 
