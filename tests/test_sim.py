@@ -415,9 +415,15 @@ _QUICK_GRASP = GraspPlan(hold=0.2, reach=1.0, approach=0.6, close=0.7, settle=0.
                          lift_time=1.0, hold_up=2.4, open=0.2)
 
 
-def test_a_demonstrated_grasp_lifts_the_ball_in_physics_with_the_assist_only(table_scene):
-    spec = TrialSpec("ball", "qp-weighted", seed=2, assist=True)
+@pytest.mark.parametrize("controller, mode", [("qp-weighted", "qp"), ("qp-hierarchy", "qp"),
+                                              ("clik-prioritized", "post")])
+def test_a_demonstrated_grasp_lifts_the_ball_in_physics_with_the_assist_only(table_scene,
+                                                                             controller, mode):
+    # The QP controllers with the assist in their own QP, the baseline with it on its
+    # command.
+    spec = TrialSpec("ball", controller, seed=2, assist=True)
     lifted = run_grasp_trial(table_scene, spec, plan=_QUICK_GRASP)
+    assert lifted.assist_mode == mode
     assert lifted.success and lifted.max_lift > 0.1 and lifted.time_held >= 2.0
     assert lifted.record["assist_active"].any(axis=1).sum() > 100
     # Up in the hand: the ball left its post and touched the robot while it was up.

@@ -1,9 +1,10 @@
 """The paper's grasp-and-lift experiment in MuJoCo, and the loop's timing table.
 
 ``qpretarget sim grasp`` runs trials of every controller on every object of a scene, with
-and without the grasp assist, and writes ``DIR/results.json`` (one entry per trial),
-``DIR/report.md`` (success per controller and object, beside the paper's "approximately
-1 in 10") and ``DIR/trials/<name>.npz`` (the record of each trial,
+and without the grasp assist (in the QP controllers' own QP, and on the CLIK baseline's
+command, :class:`~qpretarget.sim.GraspAssist`), and writes ``DIR/results.json`` (one
+entry per trial), ``DIR/report.md`` (success per controller and object, beside the
+paper's "approximately 1 in 10") and ``DIR/trials/<name>.npz`` (the record of each trial,
 :func:`qpretarget.sim.trial.save_trial`). ``qpretarget sim loop`` times the loop.
 
 Example:
@@ -24,6 +25,8 @@ import numpy as np
 
 from ..exceptions import InvalidParameter
 from ..sim import Scene
+from ..sim.assist import ASSIST_MODES, GraspAssist
+from ..sim.assist import assist_mode as resolve_assist_mode
 from ..sim.demonstrations import GraspPlan
 from ..sim.loop import LoopStats, Simulation, SimulationLoop
 from ..sim.trial import TrialSpec, run_grasp_trial, save_trial, world_frame_retargeter
@@ -48,7 +51,7 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
                          scene: str | Path = "shadow_ur10_table",
                          assist: str = "both", hpe_rate: float = 30.0, seed: int = 0,
                          quick: bool = False, objects: Sequence[str] | None = None,
-                         progress: bool = True) -> dict[str, Any]:
+                         progress: bool = True, assist_mode: str = "auto") -> dict[str, Any]:
     """Run the experiment and write its files; return the results.
 
     Args:
@@ -63,7 +66,14 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
         quick: One trial each (for CI).
         objects: The scene's objects to grasp (default: all).
         progress: Print a line per trial.
+        assist_mode: Where the assist goes (:data:`~qpretarget.sim.assist.ASSIST_MODES`):
+            ``"auto"`` in the QP controllers' own QP and on the baseline's command,
+            ``"post"`` on every controller's command (the assist before the QP
+            controllers took it in).
     """
+    if assist_mode not in ASSIST_MODES:
+        raise InvalidParameter(f"{{option}} must be one of {', '.join(ASSIST_MODES)}, got "
+                               f"{assist_mode!r}.", parameter="assist_mode")
     if assist not in ("on", "off", "both"):
         raise InvalidParameter(f"{{option}} must be on, off or both, got {assist!r}.",
                                parameter="assist")
@@ -84,7 +94,7 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
             for name in names:
                 for index in range(count):
                     spec = TrialSpec(name, controller, seed=seed + index, assist=with_assist,
-                                     hpe_rate=hpe_rate)
+                                     hpe_rate=hpe_rate, assist_mode=assist_mode)
                     result = run_grasp_trial(world, spec, plan)
                     path = save_trial(result, out / "trials" / f"{spec.name}.npz")
                     entry = result.summary()
@@ -98,7 +108,8 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
     wall = time.perf_counter() - started
     results = {
         "settings": {"scene": str(scene), "objects": names, "controllers": list(controllers),
-                     "trials": count, "assist": assist, "hpe_rate": hpe_rate, "seed": seed,
+                     "trials": count, "assist": assist, "assist_mode": assist_mode,
+                     "hpe_rate": hpe_rate, "seed": seed,
                      "quick": quick, "plan": plan.__dict__,
                      "success_rule": "the object rises >= 5 cm above its resting height and "
                                      "stays up >= 2 s without a break (physics state)",
@@ -187,7 +198,8 @@ def measure_loop(scene: str | Path = "shadow_ur10_table", physics_rate: float = 
         duration: Simulated time [s] (the demonstration is cut or held to it).
         controller: The controller.
         realtime: Pace to the wall clock (else: as fast as possible).
-        assist: With the grasp assist.
+        assist: With the grasp assist (in a QP controller's own QP, on the baseline's
+            command).
         seed: Seed of the demonstration.
         spin: Paced, spin on the clock between cycles instead of sleeping
             (:class:`~qpretarget.sim.SimulationLoop`).
@@ -205,9 +217,9 @@ def measure_loop(scene: str | Path = "shadow_ur10_table", physics_rate: float = 
     retargeter = world_frame_retargeter(robot, controller)
     helper = None
     if assist:
-        from ..sim.assist import GraspAssist
-
         helper = GraspAssist(robot, trial.model, trial.obj.geom)
+        if resolve_assist_mode("auto", retargeter.controller) == "qp":
+            helper.attach(retargeter.controller)
     loop = SimulationLoop(simulation, retargeter, control_rate, assist=helper,
                           realtime=realtime, spin=spin)
     stats, _ = loop.run(hpe_t, frames, duration=duration, record=False)

@@ -221,7 +221,7 @@ class GraspDemonstration:
 
     trajectory: Trajectory
     phases: dict[str, tuple[float, float]]
-    contact: dict[str, float]
+    contact: dict[str, np.ndarray]
     object_position: np.ndarray
     object_quat: np.ndarray
     grasp_palm: tuple[np.ndarray, np.ndarray]
@@ -327,6 +327,7 @@ def palm_registration(robot: RobotModel, hand: HumanHand) -> tuple[np.ndarray, n
     pre = Preprocessor(robot, alpha=1.0, hpe_to_world=(np.zeros(3), np.eye(3)))
     targets = pre.process(hand.keypoints(np.zeros(20)))
     assert targets is not None and targets.palm_position is not None
+    assert targets.palm_rotation is not None
     return targets.palm_position.copy(), targets.palm_rotation.copy()
 
 

@@ -4,9 +4,11 @@ MuJoCo at the model's time step, paced in real time or run as fast as the machin
 One control cycle of period :math:`T_c = 1/f_c`:
 
 1. every HPE reading whose time has come goes to :meth:`Retargeter.update`;
-2. the controller steps (:meth:`Retargeter.step`), and the optional grasp assist adjusts
-   the command (:class:`~qpretarget.sim.assist.GraspAssist`): the *controller time* of the
-   cycle, measured;
+2. the controller steps (:meth:`Retargeter.step`) with the optional grasp assist
+   (:class:`~qpretarget.sim.assist.GraspAssist`): in a QP controller's own QP it decides
+   which fingers to press before the step (:meth:`~GraspAssist.prepare`), for the CLIK
+   baseline it adjusts the command after it (:meth:`~GraspAssist.command`); the
+   *controller time* of the cycle, measured;
 3. the command becomes the position actuators' setpoints;
 4. the physics advances :math:`T_c / \delta t` steps of the model's time step
    :math:`\delta t` (which must divide the period).
@@ -211,7 +213,9 @@ class SimulationLoop:
         retargeter: The :class:`~qpretarget.Retargeter` of the simulation's robot.
         control_rate: Control cycles per second [Hz]; the physics time step must divide
             its period.
-        assist: An optional :class:`~qpretarget.sim.assist.GraspAssist`.
+        assist: An optional :class:`~qpretarget.sim.assist.GraspAssist`, attached to the
+            retargeter's controller (:meth:`~qpretarget.sim.assist.GraspAssist.attach`)
+            or applied to its command.
         realtime: Pace each cycle to the wall clock (an absolute schedule).
         spin: Paced, wait for each deadline by spinning on the clock instead of sleeping.
             It takes a whole core, but keeps it and its caches warm: on this project's
@@ -306,9 +310,14 @@ class SimulationLoop:
                 last_reading = frame
                 retargeter.update(frame, float(hpe_t[next_reading]))
                 next_reading += 1
+            if assist is not None and assist.in_qp and retargeter.targets is not None:
+                # In the controller's QP: the presses of this step are decided from where
+                # the controller is and the targets it is about to track.
+                assist.prepare(retargeter.q, self._tip_targets(tips), data.qpos,
+                               self.period)
             q = retargeter.step(self.period)
             command = q
-            if assist is not None and retargeter.targets is not None:
+            if assist is not None and not assist.in_qp and retargeter.targets is not None:
                 command = assist.command(q, self._tip_targets(tips), data.qpos,
                                          self.period)
             middle = time.perf_counter()
@@ -355,6 +364,8 @@ class SimulationLoop:
         """The human fingertip targets in the world (5, 3): the hand-frame targets placed
         in the frame the controller tracks them in."""
         retargeter = self.retargeter
+        targets = retargeter.targets
+        assert targets is not None  # the loop asks only once a reading has come
         controller = retargeter.controller
         data = self._kinematics
         retargeter.robot.forward(data, retargeter.q)
@@ -362,4 +373,4 @@ class SimulationLoop:
             origin, axes = controller.target_frame(data)
         else:
             origin, axes = retargeter.robot.hand_pose(data)
-        return origin + retargeter.targets.hand_points[tips] @ axes.T
+        return origin + targets.hand_points[tips] @ axes.T

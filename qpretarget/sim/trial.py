@@ -30,7 +30,7 @@ from ..preprocess import Preprocessor
 from ..retarget import Retargeter
 from ..synth import HumanHand
 from ..tasks.grasp_assist_task import DEFAULT_DEPTH, DEFAULT_RANGE
-from .assist import GraspAssist
+from .assist import GraspAssist, assist_mode
 from .demonstrations import GraspDemonstration, GraspPlan, grasp_demonstration
 from .loop import LoopStats, Simulation, SimulationLoop
 from .scene import Scene, TrialModel
@@ -119,6 +119,10 @@ class TrialSpec:
         controller: The registered controller's name.
         seed: Seed of every random draw (placement, size, hand, HPE noise).
         assist: Whether the grasp assist is on.
+        assist_mode: Where it goes (:data:`~qpretarget.sim.assist.ASSIST_MODES`):
+            ``"auto"`` in the controller's own QP for the QP controllers and on the
+            command for the CLIK baseline, ``"qp"`` or ``"post"`` (a second QP on the
+            command, as for the baseline) to choose.
         hpe_rate: HPE rate [Hz].
         noise_std: HPE coordinate noise [m].
         dropout: Fraction of HPE readings lost.
@@ -137,6 +141,7 @@ class TrialSpec:
     controller: str = "qp-weighted"
     seed: int = 0
     assist: bool = False
+    assist_mode: str = "auto"
     hpe_rate: float = 30.0
     noise_std: float = 0.002
     dropout: float = 0.05
@@ -170,8 +175,11 @@ class TrialResult:
     record: dict[str, Any]
     stats: LoopStats
     trial: TrialModel
-    demonstration: GraspDemonstration
+    demonstration: GraspDemonstration | None  # None for a recorded stream
     joint_names: list[str]
+    #: Where the assist went: ``"qp"`` (the controller's QP), ``"post"`` (on its command),
+    #: or None without it.
+    assist_mode: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """The per-trial entry of ``results.json``."""
@@ -181,6 +189,7 @@ class TrialResult:
                 "max_lift": self.max_lift, "time_held": self.time_held,
                 "contact_count": self.contact_count,
                 "assist_steps": int(np.count_nonzero(self.record["assist_active"].any(axis=1))),
+                "assist_mode": self.assist_mode,
                 "controller_p99_us": self.stats.as_dict()["controller_p99_us"],
                 "wall_time": self.stats.wall_time}
 
@@ -213,9 +222,11 @@ def run_grasp_trial(scene: Scene, spec: TrialSpec, plan: GraspPlan | None = None
         position[2] += (scale - 1.0) * obj.half_height
         trial = scene.trial_model(spec.object, position=position, yaw=yaw, scale=scale)
     else:
-        pose_position = obj.position if object_pose is None else np.asarray(object_pose[0])
+        pose_position = obj.position if object_pose is None else object_pose[0]
         pose_quat = None if object_pose is None else object_pose[1]
-        trial = scene.trial_model(spec.object, position=pose_position, quat=pose_quat)
+        trial = scene.trial_model(spec.object, position=[float(v) for v in pose_position],
+                                  quat=None if pose_quat is None else
+                                  [float(v) for v in pose_quat])
     robot = scene.robot_model()
     retargeter = world_frame_retargeter(robot, spec.controller, **spec.controller_params)
     if keypoints is None:
@@ -233,8 +244,13 @@ def run_grasp_trial(scene: Scene, spec: TrialSpec, plan: GraspPlan | None = None
                          np.asarray(keypoints[1], dtype=float))
         demonstration = None
     simulation = Simulation(trial, timestep=spec.timestep)
-    assist = (GraspAssist(robot, trial.model, trial.obj.geom, depth=spec.assist_depth,
-                          activation_range=spec.assist_range) if spec.assist else None)
+    assist, mode = None, None
+    if spec.assist:
+        assist = GraspAssist(robot, trial.model, trial.obj.geom, depth=spec.assist_depth,
+                             activation_range=spec.assist_range)
+        mode = assist_mode(spec.assist_mode, retargeter.controller)
+        if mode == "qp":
+            assist.attach(retargeter.controller)
     loop = SimulationLoop(simulation, retargeter, spec.control_rate, assist=assist)
     stats, record = loop.run(hpe_t, frames)
     t = record["t"]
@@ -251,7 +267,7 @@ def run_grasp_trial(scene: Scene, spec: TrialSpec, plan: GraspPlan | None = None
     contact_count = int(record["contacts"][min(at, t.size - 1)])
     return TrialResult(spec, verdict["success"], verdict["max_lift"], verdict["time_held"],
                        contact_count, rest, record, stats, trial, demonstration,
-                       list(robot.joint_names))
+                       list(robot.joint_names), mode)
 
 
 def trial_arrays(result: TrialResult) -> dict[str, Any]:
