@@ -25,12 +25,13 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 import numpy.typing as npt
-from mink import Configuration, Task
+from mink import Configuration
 
 from ..exceptions import InvalidParameter, InvalidTaskDefinition
 from ..keypoints import FINGERS, KEYPOINT_INDEX
 from ..models import RobotModel
 from ._checks import cost_vector
+from .rows_into_task import RowsIntoTask
 
 #: Default press depth [m]: with the built-in hand's finger servos (about 100 N/m at the
 #: fingertip) a press of 1 cm squeezes with about 1 N per finger.
@@ -57,7 +58,7 @@ _SEARCH_MARGIN = 0.02
 ACTIVATION_SOURCES = ("command", "targets")
 
 
-class GraspAssistTask(Task):
+class GraspAssistTask(RowsIntoTask):
     r"""Drive the fingertips that are near the object to a fixed depth inside its surface.
 
     For each finger :math:`i`, :math:`d_i(q)` is the signed distance from its fingertip
@@ -554,11 +555,3 @@ class GraspAssistTask(Task):
         errors *= -self.gain
         lm_damping = self.lm_damping
         return lm_damping * float(errors.dot(errors)) if lm_damping else 0.0
-
-    def compute_qp_residual(self, configuration: Configuration
-                            ) -> tuple[np.ndarray, np.ndarray, float]:
-        """The weighted residual mink fuses into its QP (fresh arrays)."""
-        rows = np.empty((self.k, configuration.model.nv))
-        errors = np.empty(self.k)
-        lm_term = self.qp_rows_into(configuration, rows, errors)
-        return rows, errors, lm_term

@@ -8,11 +8,12 @@ from typing import cast
 import mujoco
 import numpy as np
 import numpy.typing as npt
-from mink import Configuration, Task
+from mink import Configuration
 
 from ..exceptions import TargetNotSet
 from ..models import RobotModel
 from ._checks import cost_vector, point_target, rotation_target
+from .rows_into_task import RowsIntoTask
 
 #: Below this rotation angle [rad] the left-Jacobian coefficient uses its Taylor series.
 _SMALL_ANGLE = 1e-4
@@ -59,7 +60,7 @@ def left_jacobian_inverse(phi: np.ndarray, out: np.ndarray | None = None) -> np.
     return out
 
 
-class PalmPoseTask(Task):
+class PalmPoseTask(RowsIntoTask):
     r"""Drive the hand frame (the palm body) to a target pose in the world.
 
     With the palm's world position :math:`p(q)` and rotation :math:`R(q)`, and the target
@@ -261,11 +262,3 @@ class PalmPoseTask(Task):
         errors *= -self.gain
         lm_damping = self.lm_damping
         return lm_damping * float(errors.dot(errors)) if lm_damping else 0.0
-
-    def compute_qp_residual(self, configuration: Configuration
-                            ) -> tuple[np.ndarray, np.ndarray, float]:
-        """The weighted residual mink fuses into its QP (fresh arrays)."""
-        rows = np.empty((self.k, configuration.model.nv))
-        errors = np.empty(self.k)
-        lm_term = self.qp_rows_into(configuration, rows, errors)
-        return rows, errors, lm_term
