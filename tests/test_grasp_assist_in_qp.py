@@ -8,6 +8,7 @@ import mink
 import mujoco
 import numpy as np
 import pytest
+from test_sim import _ball_trial_at_home
 
 from qpretarget.control import make_controller
 from qpretarget.exceptions import InvalidParameter
@@ -29,12 +30,7 @@ def table_scene() -> Scene:
 def _ball_beside_index_tip(scene: Scene, gap: float):
     """The robot at home and a ball ``gap`` from its index fingertip geom (on its +y side,
     away from the middle finger)."""
-    robot = scene.robot_model()
-    q = robot.initial_q()
-    trial = scene.trial_model("ball")
-    data = mujoco.MjData(trial.model)
-    data.qpos[trial.robot_qpos] = q
-    mujoco.mj_kinematics(trial.model, data)
+    robot, q, trial, data = _ball_trial_at_home(scene)
     tip = data.geom_xpos[trial.model.geom("ffdistal_geom").id]
     beside = tip + np.array([0.0, 0.008 + 0.0335 + gap, 0.0])
     return robot, q, scene.trial_model("ball", position=beside)
