@@ -225,3 +225,41 @@ def test_a_copy_keeps_your_tasks_and_its_own_live_lists(copier, hand) -> None:
     np.testing.assert_array_equal(twin.step(q, targets, DT), controller.step(q, targets, DT))
     twin.limits.append(mink.VelocityLimit(hand.model, {"FFJ3": 0.01}))
     assert len(controller.limits) == len(twin.limits) - 1
+
+
+def test_every_change_of_a_live_list_is_a_list_change_and_counts_once(hand) -> None:
+    """Each mutating method of TaskList does what list's does, checks what it adds, and
+    bumps the shared revision exactly once (so the controller rebuilds its solvers)."""
+    from qpretarget.control.task_list import Revision, TaskList
+
+    tasks = [mink.PostureTask(hand.model, cost=float(k + 1)) for k in range(4)]
+    changes = [
+        ("append", lambda x: x.append(tasks[3])),
+        ("extend", lambda x: x.extend([tasks[3], tasks[0]])),
+        ("insert", lambda x: x.insert(1, tasks[3])),
+        ("remove", lambda x: x.remove(tasks[1])),
+        ("pop", lambda x: x.pop()),
+        ("pop(0)", lambda x: x.pop(0)),
+        ("clear", lambda x: x.clear()),
+        ("sort", lambda x: x.sort(key=lambda task: -float(task.cost[0]))),
+        ("reverse", lambda x: x.reverse()),
+        ("setitem", lambda x: x.__setitem__(0, tasks[3])),
+        ("setslice", lambda x: x.__setitem__(slice(0, 2), [tasks[3]])),
+        ("delitem", lambda x: x.__delitem__(1)),
+        ("iadd", lambda x: x.__iadd__([tasks[3]])),
+        ("imul", lambda x: x.__imul__(2)),
+    ]
+    for name, change in changes:
+        revision = Revision()
+        live, plain = TaskList(tasks[:3], revision=revision), list(tasks[:3])
+        returned_live, returned_plain = change(live), change(plain)
+        assert list(live) == plain, name
+        assert revision.count == 1, name
+        if name.startswith("pop"):
+            assert returned_live is returned_plain, name
+    live = TaskList(tasks[:3])
+    for bad in (lambda: live.insert(0, "x"), lambda: live.extend([tasks[0], 1]),
+                lambda: live.__setitem__(slice(0, 1), ["x"])):
+        with pytest.raises(InvalidParameter, match="take a mink task"):
+            bad()
+    assert list(live) == tasks[:3] and live.revision.count == 0
