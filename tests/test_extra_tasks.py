@@ -263,3 +263,20 @@ def test_every_change_of_a_live_list_is_a_list_change_and_counts_once(hand) -> N
         with pytest.raises(InvalidParameter, match="take a mink task"):
             bad()
     assert list(live) == tasks[:3] and live.revision.count == 0
+
+
+def test_in_place_operators_keep_the_live_list_and_the_levels_count_their_changes(hand):
+    from qpretarget.control.task_list import TaskLevels, TaskList
+
+    first, second = (mink.PostureTask(hand.model, cost=1.0) for _ in range(2))
+    live = TaskList([first])
+    same = live
+    live += [second]
+    live *= 2
+    assert live is same and list(live) == [first, second] * 2
+    levels = TaskLevels(default=3)
+    levels[first] = 1
+    assert first in levels and second not in levels and len(levels) == 1
+    assert list(levels) == [first] and levels[second] == 3
+    del levels[first]
+    assert levels.revision.count == 2 and first not in levels and levels[first] == 3

@@ -19,7 +19,7 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any, SupportsIndex
 
 from ..exceptions import InvalidParameter
@@ -261,7 +261,3 @@ class TaskLevels:
                 f"A task's level is a whole number >= 0 (0 is the top), got {level!r}.",
                 parameter="extra_tasks")
         return int(level)
-
-    def as_dict(self) -> Mapping[int, int]:
-        """Level by task identity (``id(task)``)."""
-        return {key: level for key, (_, level) in self._levels.items()}
