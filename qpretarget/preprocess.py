@@ -321,20 +321,37 @@ class Preprocessor:
         self.hpe_to_world = self._fixed_hpe_to_world
         self.stats = PreprocessStats()
         self.last: Targets | None = None
-        self.last_unfiltered: np.ndarray | None = None
+        self._unfiltered: np.ndarray | None = None
+        self._unfiltered_reading: np.ndarray | None = None  # in the hand frame, unscaled
         self._last_time: float | None = None
         self._mirrored = self._mirror_for_hand
         self._warned: set[str] = set()
 
+    @property
+    def last_unfiltered(self) -> np.ndarray | None:
+        """The last used reading's targets (21, 3) [m] without the filters (for lag
+        measurements), or None before the first one.
+
+        Made when first asked for, not with every reading: a live loop that never
+        reads it does not pay for a second scaling.
+        """
+        if self._unfiltered is None and self._unfiltered_reading is not None:
+            self._unfiltered = self.scaler.scale(self._unfiltered_reading, check=False)
+        return self._unfiltered
+
     def _fit(self, points: np.ndarray) -> Similarity:
-        """The reading's transform into the robot's hand frame (:attr:`registration`)."""
+        """The reading's transform into the robot's hand frame (:attr:`registration`).
+
+        ``points`` are checked already: (21, 3), finite.
+        """
         if self.registration == "wrist-frame":
             return wrist_frame_transform(points)
-        return umeyama(points[self._palm_rows], self.palm_reference, check_target=False)
+        return umeyama(points[self._palm_rows], self.palm_reference, check_target=False,
+                       check_source=False)
 
     def _to_hand_frame(self, points: np.ndarray):
         similarity = self._fit(points)
-        return similarity, self.scaler.scale(similarity.apply(points))
+        return similarity, self.scaler.scale(similarity.apply(points), check=False)
 
     def _skip(self, reason: str, message: str, cause: Exception | None = None) -> None:
         """Count a skipped reading (or raise, when strict); warn once for some reasons."""
@@ -489,9 +506,11 @@ class Preprocessor:
         except DegeneratePointSet as error:  # a blend of good readings, in theory only
             self._skip("degenerate", str(error), error)
             return None
-        hand_points = self.scaler.scale(filtered_similarity.apply(filtered))
-        # The unfiltered targets are kept for lag measurements only.
-        self.last_unfiltered = self.scaler.scale(similarity.apply(points))
+        hand_points = self.scaler.scale(filtered_similarity.apply(filtered), check=False)
+        # The unfiltered targets are for lag measurements only: made when asked for.
+        # (Registered now, into a new array: the caller may reuse the reading's buffer.)
+        self._unfiltered_reading = similarity.apply(points)
+        self._unfiltered = None
         hpe_palm = hand_pose_from_similarity(filtered_similarity)
         hpe_palm = self.pose_filter.update(*hpe_palm)
         if self.hpe_to_world is None:

@@ -77,6 +77,13 @@ def _points(points: ArrayLike, what: str) -> np.ndarray:
     return array
 
 
+def _determinant_3x3(matrix: np.ndarray) -> float:
+    """The determinant of a 3x3 matrix by its formula: every reading takes a few, and
+    ``np.linalg.det`` costs more than the whole product it is applied to."""
+    (a, b, c), (e, f, g), (h, i, j) = matrix.tolist()
+    return a * (f * j - g * i) - b * (e * j - g * h) + c * (e * i - f * h)
+
+
 def _check_spread(centred: np.ndarray, raw: np.ndarray, what: str, rank_tol: float) -> None:
     singular = np.linalg.svd(centred, compute_uv=False)
     # Centring points of magnitude m leaves rounding noise of order eps * m; a spread no
@@ -147,6 +154,20 @@ class Similarity:
         object.__setattr__(self, "translation", translation)
 
     @classmethod
+    def _of_fit(cls, scale: float, rotation: np.ndarray, translation: np.ndarray) -> Similarity:
+        """A transform a fit of this module built: finite, ``rotation`` orthogonal by its
+        construction (a product of SVD factors or of orthonormal frames), so the checks of
+        ``__post_init__``, a tenth of a reading's pre-processing, are not repeated. The
+        arrays are taken as they are (fresh arrays of the fit) and made read-only."""
+        similarity = object.__new__(cls)
+        rotation.flags.writeable = False
+        translation.flags.writeable = False
+        object.__setattr__(similarity, "scale", float(scale))
+        object.__setattr__(similarity, "rotation", rotation)
+        object.__setattr__(similarity, "translation", translation)
+        return similarity
+
+    @classmethod
     def identity(cls) -> Similarity:
         """The identity transform (c = 1, R = I, t = 0)."""
         return cls(1.0, np.eye(3), np.zeros(3))
@@ -154,7 +175,7 @@ class Similarity:
     @property
     def is_proper(self) -> bool:
         """True when the rotation is a proper rotation (det +1), not a reflection."""
-        return bool(np.linalg.det(self.rotation) > 0.0)
+        return _determinant_3x3(self.rotation) > 0.0
 
     @property
     def matrix(self) -> np.ndarray:
@@ -216,7 +237,7 @@ class Similarity:
 
 def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
             allow_reflection: bool = False, rank_tol: float = RANK_TOLERANCE, *,
-            check_target: bool = True) -> Similarity:
+            check_target: bool = True, check_source: bool = True) -> Similarity:
     r"""Least-squares similarity :math:`y_i \approx c R x_i + t` (Umeyama, PAMI 1991).
 
     Minimises eq. 3, :math:`e^2 = \frac{1}{n} \sum_i \|y_i - (c R x_i + t)\|^2`, in closed
@@ -258,6 +279,9 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
         check_target: Check that the target points are finite and spread; False for a
             fixed target checked once (the pipeline fits every reading onto the robot's
             palm points, which cannot change), saving an SVD per fit.
+        check_source: Check that the source points are an (n, 3) array of finite numbers;
+            False for points the caller has checked (the pipeline checks each reading
+            once, before anything of it is fitted). Their spread is checked either way.
 
     Returns:
         The fitted :class:`Similarity`.
@@ -280,7 +304,7 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
         >>> round(sim.rms_error(source, target), 12)
         0.0
     """
-    x = _points(source, "source")
+    x = _points(source, "source") if check_source else np.asarray(source, dtype=float)
     y = _points(target, "target") if check_target else np.asarray(target, dtype=float)
     if x.shape != y.shape:
         raise InvalidKeypoints(
@@ -292,8 +316,9 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
             f"A similarity fit needs at least 3 non-collinear point pairs, got {n}. "
             "Fit more points, such as the wrist and the four MCPs (keypoints.PALM_INDICES)."
         )
-    mean_x = x.mean(axis=0)
-    mean_y = y.mean(axis=0)
+    # x.sum(axis=0) / n is what x.mean(axis=0) computes, at a third of its cost.
+    mean_x = x.sum(axis=0) / n
+    mean_y = y.sum(axis=0) / n
     centred_x = x - mean_x
     centred_y = y - mean_y
     _check_spread(centred_x, x, "source", rank_tol)
@@ -308,7 +333,8 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
     covariance = centred_y.T @ centred_x / n
     u, d, vt = np.linalg.svd(covariance)
     signs = np.ones(3)
-    if not allow_reflection and np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+    # det U det V^T = det(U V^T), whose sign is that of one 3x3 determinant.
+    if not allow_reflection and _determinant_3x3(u @ vt) < 0.0:
         signs[2] = -1.0
     rotation = (u * signs) @ vt
     if with_scale:
@@ -322,7 +348,7 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
     else:
         scale = 1.0
     translation = mean_y - scale * (rotation @ mean_x)
-    return Similarity(scale, rotation, translation)
+    return Similarity._of_fit(scale, rotation, translation)
 
 
 def _unit(centred: np.ndarray) -> float:
@@ -378,16 +404,14 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
         >>> round(handedness_of_covariance(points, points - points.mean(axis=0)), 6)
         0.25
     """
-    centred_x = source - source.mean(axis=0)
+    centred_x = source - source.sum(axis=0) / len(source)
     if not 1e-100 < float(np.max(np.abs(centred_x))) < 1e100:
         centred_x /= _unit(centred_x) if np.any(centred_x) else 1.0
     u, d, vt = np.linalg.svd(centred_target.T @ centred_x)
     if not d[0] > 0.0:
         return 0.0
-    # det U det V^T = det(U V^T): the sign of one 3x3 determinant, by its formula (this
-    # runs on every HPE reading, and np.linalg.det costs more than the whole product).
-    (a, b, c), (e, f, g), (h, i, j) = (u @ vt).tolist()
-    sign = 1.0 if a * (f * j - g * i) - b * (e * j - g * h) + c * (e * i - f * h) > 0 else -1.0
+    # det U det V^T = det(U V^T): the sign of one 3x3 determinant.
+    sign = 1.0 if _determinant_3x3(u @ vt) > 0.0 else -1.0
     return sign * float(d[2] / d[0])
 
 
@@ -460,7 +484,8 @@ def wrist_frame_transform(points: ArrayLike) -> Similarity:
     """
     array = _points(points, "hand")
     rotation = (wrist_frame(array) @ OPERATOR_TO_MANO).T
-    return Similarity(1.0, rotation, -rotation @ array[0])
+    # Orthonormal by construction: two unit axes and their cross product.
+    return Similarity._of_fit(1.0, rotation, -rotation @ array[0])
 
 
 def hand_pose_from_similarity(sim: Similarity) -> tuple[np.ndarray, np.ndarray]:

@@ -267,12 +267,14 @@ class FingerScaler:
         segments = human[chains[:, 1:]] - human[chains[:, :-1]]  # (F, S, 3)
         return segments, np.linalg.norm(segments, axis=-1)
 
-    def scale(self, human_points: ArrayLike) -> np.ndarray:
+    def scale(self, human_points: ArrayLike, *, check: bool = True) -> np.ndarray:
         """Scale the fingers of one frame of human keypoints in the hand frame.
 
         Args:
             human_points: Human keypoints (21, 3) in the hand frame [m], i.e. after the
                 registration (``sim.apply(frame)``).
+            check: Check the shape and that every point is finite; False for a frame the
+                caller has checked (the pipeline checks each reading once).
 
         Returns:
             A new (21, 3) array [m]: the scaled chains, other points unchanged.
@@ -281,7 +283,8 @@ class FingerScaler:
             InvalidKeypoints: Wrong shape.
             NonFiniteInput: A point holds NaN or infinity.
         """
-        human = _frame(human_points, "human points")
+        human = (_frame(human_points, "human points") if check
+                 else np.asarray(human_points, dtype=float))
         out = human.copy()
         for group in self._groups:
             segments, norms = self._human_segments(human, group.chains)
@@ -290,12 +293,10 @@ class FingerScaler:
             directions = np.where(usable[..., None], segments / safe_norms[..., None],
                                   group.directions)
             steps = directions * group.lengths[..., None]
-            point = group.anchors.copy()
-            out[group.chains[:, 0]] = point
-            # Eq. 8 chains each point to the previously *scaled* one: segment by segment.
-            for k in range(steps.shape[1]):
-                point += steps[:, k]
-                out[group.chains[:, k + 1]] = point
+            # Eq. 8 chains each point to the previously *scaled* one: a running sum from
+            # the anchor, added segment by segment in chain order (add.accumulate).
+            steps = np.concatenate([group.anchors[:, None], steps], axis=1)
+            out[group.chains] = np.add.accumulate(steps, axis=1)
         return out
 
     def scale_factors(self, human_points: ArrayLike) -> dict[str, np.ndarray]:

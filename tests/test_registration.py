@@ -209,6 +209,28 @@ def test_similarity_validates_and_is_read_only() -> None:
         sim.rotation[0, 0] = 2.0
 
 
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_fit_is_read_only_and_checked_points_fit_the_same(seed: int) -> None:
+    """The fit builds its transform without the constructor's checks (its rotation is
+    orthogonal by construction); it is as read-only and as proper as a checked one, and
+    points checked by the caller (check_source=False) fit bit for bit the same."""
+    rng = np.random.default_rng(seed)
+    target = rng.normal(scale=0.05, size=(5, 3))
+    source = _random_similarity(rng).apply(target) * [1.0, 1.0, -1.0 if seed % 2 else 1.0]
+    sim = umeyama(source, target)
+    assert sim.is_proper and np.isclose(np.linalg.det(sim.rotation), 1.0)
+    for array in (sim.rotation, sim.translation):
+        with pytest.raises(ValueError):
+            array[0] = 0.0
+    unchecked = umeyama(source, target, check_source=False, check_target=False)
+    assert unchecked.scale == sim.scale
+    np.testing.assert_array_equal(unchecked.rotation, sim.rotation)
+    np.testing.assert_array_equal(unchecked.translation, sim.translation)
+    # The spread is checked either way.
+    with pytest.raises(DegeneratePointSet, match="collinear"):
+        umeyama(np.outer(np.arange(5.0), [1.0, 2.0, 3.0]), target, check_source=False)
+
+
 # --- hand pose (eq. 7) ---------------------------------------------------------------------
 
 

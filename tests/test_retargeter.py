@@ -319,6 +319,22 @@ def test_desired_unfiltered_is_the_reference_without_the_filter(shadow_hand: Rob
     assert gap.max() > 0.03     # the fist's tips are centimetres from the filtered ones
 
 
+def test_the_unfiltered_targets_survive_a_reused_reading_buffer(shadow_hand: RobotModel) -> None:
+    """A live loop writes each reading into one buffer; the unfiltered targets, made when
+    first asked for, are those of the reading as it was when it was processed."""
+    hand = HumanHand()
+    first, second = hand.keypoints(open_hand()), hand.keypoints(fist())
+    pre = Preprocessor(shadow_hand, alpha=0.2)
+    buffer = first.copy()
+    pre.process(buffer, 0.0)
+    buffer[...] = second     # the next reading arrives before anybody asked
+    np.testing.assert_allclose(pre.last_unfiltered, pre.hand_points(first), atol=1e-12)
+    pre.process(buffer, 0.1)
+    np.testing.assert_allclose(pre.last_unfiltered, pre.hand_points(second), atol=1e-12)
+    pre.reset()
+    assert pre.last_unfiltered is None
+
+
 @pytest.mark.parametrize("alpha, lag", [(1.0, 0.1), (0.5, 0.3), (0.2, 0.7)])
 def test_summary_lag_is_the_delay_behind_the_unfiltered_reference(
         shadow_hand: RobotModel, alpha: float, lag: float) -> None:
