@@ -11,6 +11,7 @@ from mink import exceptions as _mink
 
 __all__ = [
     "BadReading",
+    "CalibrationWarning",
     "DegeneratePointSet",
     "InaccurateSolutionWarning",
     "InputFileNotFound",
@@ -384,6 +385,12 @@ class BadReading(InvalidKeypoints):
 class SkippedReadingWarning(QPRetargetWarning):
     """HPE readings were skipped for a reason worth the user's attention (a left hand, a
     reading out of scale or out of the arm's reach); issued once per reason and stream."""
+
+
+class CalibrationWarning(QPRetargetWarning):
+    """The HPE frame's calibration, taken on the first used reading, was taken again on a
+    later one, because the readings after the first agree with each other and not with it
+    (see :data:`qpretarget.preprocess.RECALIBRATE_AFTER`)."""
 
 
 class UntrustedPickle(InvalidInputFile):

@@ -210,6 +210,8 @@ class Summary:
     coupling_residual_rad: float = 0.0
     """The largest residual of the model's coupled joints (joint equalities, URDF mimic
     joints) over the run [rad or m]; 0 for a model without them."""
+    recalibrations: int = 0
+    """Times the HPE frame's calibration was taken again (its first reading an outlier)."""
 
     def as_dict(self) -> dict:
         """The summary as a plain dict (for JSON)."""
@@ -286,6 +288,7 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
             "readings_skipped", result.settings.get("readings_skipped_non_finite", 0))),
         coupling_residual_rad=float(np.max(result.extra["coupling_residual"], initial=0.0))
         if "coupling_residual" in result.extra else 0.0,
+        recalibrations=int(result.settings.get("recalibrations", 0)),
     )
 
 
@@ -294,7 +297,9 @@ def format_summary(summary: Summary) -> str:
     lines = [
         f"controller {summary.controller} on {summary.model}: {summary.steps} steps, "
         f"{summary.duration_s:.1f} s, readings used {summary.readings_used}, "
-        f"skipped {summary.readings_skipped}",
+        f"skipped {summary.readings_skipped}"
+        + (f", calibration taken again {summary.recalibrations}x (its reading an outlier)"
+           if summary.recalibrations else ""),
         f"  error (mean, 10 Hz)   all joints {summary.all_joints_mm:7.2f} mm   "
         f"fingertips {summary.fingertips_mm:7.2f} mm   DIPs {summary.dips_mm:7.2f} mm",
         f"  converged (last 10%)  all joints {summary.final_all_joints_mm:7.2f} mm   "

@@ -18,6 +18,7 @@ import numpy as np
 
 from .exceptions import (
     BadReading,
+    CalibrationWarning,
     DegeneratePointSet,
     InvalidKeypointMap,
     InvalidParameter,
@@ -55,6 +56,7 @@ __all__ = [
     "PreprocessStats",
     "Preprocessor",
     "REACH_FACTOR",
+    "RECALIBRATE_AFTER",
     "SKIP_REASONS",
     "WARNED_REASONS",
     "arm_reach",
@@ -84,6 +86,15 @@ HANDS: tuple[str, ...] = ("right", "left", "auto")
 #: robot: the estimator has lost the hand, and the reading is skipped ("out_of_reach").
 #: Targets between one and two reaches are kept: the controller stretches toward them.
 REACH_FACTOR = 2.0
+
+#: The calibration of the HPE frame (taken on the first used reading) stands unconfirmed
+#: until a later reading puts the palm within reach. While it is unconfirmed, this many
+#: readings in a row out of reach that agree with each other (their palms within
+#: :data:`REACH_FACTOR` reaches of the newest) show that the first reading was the outlier
+#: (an estimator's glitch at the start), not all of them: the calibration is taken again on
+#: the newest, the filters restart, and :attr:`PreprocessStats.recalibrations` counts it.
+#: Without it one bad first reading would leave every good one after it out of reach.
+RECALIBRATE_AFTER = 3
 
 
 def _compose(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]):
@@ -175,6 +186,8 @@ class PreprocessStats:
         skipped: Per reason of :data:`SKIP_REASONS`, the readings skipped for it.
         mirrored: Used readings that were mirrored (``hand="left"`` or ``"auto"``).
         hand_changes: Times ``hand="auto"`` changed its mind (the filters restarted).
+        recalibrations: Times the HPE frame's calibration was taken again because the
+            reading it was taken on proved an outlier (see :data:`RECALIBRATE_AFTER`).
 
     Example:
         >>> stats = PreprocessStats()
@@ -187,6 +200,7 @@ class PreprocessStats:
     skipped: dict[str, int] = field(default_factory=_no_skips)
     mirrored: int = 0
     hand_changes: int = 0
+    recalibrations: int = 0
 
     @property
     def skipped_non_finite(self) -> int:
@@ -326,6 +340,9 @@ class Preprocessor:
         self._last_time: float | None = None
         self._mirrored = self._mirror_for_hand
         self._warned: set[str] = set()
+        # A calibration given by the caller is never questioned.
+        self._calibration_confirmed = self._fixed_hpe_to_world is not None
+        self._disagreeing: list[np.ndarray] = []  # HPE palm positions, see _take_again
 
     @property
     def last_unfiltered(self) -> np.ndarray | None:
@@ -365,6 +382,31 @@ class Preprocessor:
                           "settings['skipped_readings']).", SkippedReadingWarning,
                           stacklevel=4)
         return None
+
+    def _take_again(self, hpe_position: np.ndarray, reach: float) -> bool:
+        """Whether the calibration is to be taken again on this reading, out of reach of
+        the current one (see :data:`RECALIBRATE_AFTER`); if so, the state is restarted."""
+        if self._calibration_confirmed:
+            return False
+        bound = REACH_FACTOR * reach
+        self._disagreeing = [p for p in self._disagreeing
+                             if float(np.linalg.norm(p - hpe_position)) <= bound]
+        self._disagreeing.append(hpe_position)
+        if len(self._disagreeing) < RECALIBRATE_AFTER:
+            return False
+        self._disagreeing = []
+        self.hpe_to_world = None
+        self.keypoint_filter.reset()
+        self.pose_filter.reset()
+        self.stats.recalibrations += 1
+        warnings.warn(
+            f"The HPE frame was calibrated on a reading that the {RECALIBRATE_AFTER} readings "
+            "after it put out of the arm's reach, while they agree with each other: that "
+            "first reading was the outlier. The calibration is taken again on this reading "
+            "and the filters restart (stats.recalibrations, or a run's "
+            "settings['recalibrations']). To fix the calibration yourself, pass "
+            "hpe_to_world.", CalibrationWarning, stacklevel=4)
+        return True
 
     def _judge_hand(self, points: np.ndarray) -> tuple[bool, float]:
         """Whether to mirror the reading, and its handedness score as it arrived."""
@@ -492,12 +534,19 @@ class Preprocessor:
             position = self.hpe_to_world[0] + self.hpe_to_world[1] @ hpe_position
             base, reach = self.reach
             distance = float(np.linalg.norm(position - base))
-            if distance > REACH_FACTOR * reach:
+            if distance <= REACH_FACTOR * reach:
+                self._disagreeing = []
+                self._calibration_confirmed = True
+            elif not self._take_again(hpe_position, reach):
                 self._skip(
                     "out_of_reach",
                     f"The reading puts the palm target {distance:.3g} m from the arm's base, "
                     f"beyond {REACH_FACTOR:g} times the arm's reach of {reach:.3g} m: the "
-                    "estimator has likely lost the hand (or its frame jumped).")
+                    "estimator has likely lost the hand (or its frame jumped)."
+                    + ("" if self._calibration_confirmed else
+                       " Or the reading the HPE frame was calibrated on was the outlier: "
+                       f"after {RECALIBRATE_AFTER} readings in a row that agree with each "
+                       "other the calibration is taken again."))
                 return None
         self._last_time = t
         filtered = self.keypoint_filter.update(points, t)
