@@ -13,11 +13,13 @@ Example:
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import mujoco
 import numpy as np
@@ -45,12 +47,31 @@ MAX_RUN_BYTES = 2**31
 DUPLICATE_TIMES: tuple[str, ...] = ("drop", "refuse")
 
 
+_Method = TypeVar("_Method", bound=Callable[..., Any])
+
+
+def _serialized(method: _Method) -> _Method:
+    """Run the method under the retargeter's lock: one call at a time, each whole."""
+    @functools.wraps(method)
+    def locked(self: Retargeter, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return locked  # type: ignore[return-value]
+
+
 class Retargeter:
     """Pre-processing, a controller and the robot state, stepped at the control rate.
 
     Feed HPE readings with :meth:`update` whenever they arrive and call :meth:`step` at the
     control rate; the controller keeps converging toward the last targets between readings.
     :meth:`run` does both for a recorded stream.
+
+    Threads: one retargeter may be shared. :meth:`update`, :meth:`step`, :meth:`run`,
+    :meth:`reset`, :meth:`robot_points` and :meth:`tracking_error` take its lock, so each
+    call runs whole, one at a time (a camera thread may call :meth:`update` while a control
+    thread calls :meth:`step`). The parts it holds (``controller``, ``preprocessor``,
+    ``robot``'s data) are not thread-safe on their own: call them through the retargeter,
+    or give each thread its own.
 
     Everything it is built from is a :class:`~qpretarget.config.RetargeterConfig`
     (:attr:`config`): pass one (or its dict, or a JSON file's path) as ``config``, and the
@@ -180,6 +201,7 @@ class Retargeter:
             self.preprocessor.pose_filter = LinearQuaternionPoseFilter(
                 self.preprocessor.pose_alpha)
         self._data = mujoco.MjData(self.robot.model)
+        self._lock = threading.RLock()  # reentrant: run() calls update() and step()
         self.q = self.robot.initial_q()
         self.controller.reset(self.q)
         self.targets: Targets | None = None
@@ -204,6 +226,7 @@ class Retargeter:
             self.settings["extra_limits"] = [type(limit).__name__
                                              for limit in controller.user_limits()]
 
+    @_serialized
     def reset(self, q: np.ndarray | None = None) -> None:
         """Return to ``q`` (default: the initial configuration) and forget all state."""
         self.q = self.robot.initial_q() if q is None else np.array(q, dtype=float)
@@ -211,6 +234,7 @@ class Retargeter:
         self.preprocessor.reset()
         self.targets = None
 
+    @_serialized
     def update(self, keypoints: np.ndarray, t: float | None = None) -> bool:
         """Take one HPE reading (21, 3) [m] taken at ``t`` [s]; False if it was skipped.
 
@@ -242,17 +266,31 @@ class Retargeter:
         self.targets = targets
         return True
 
+    @_serialized
     def step(self, dt: float | None = None) -> np.ndarray:
-        """Advance one control step toward the current targets; return the configuration."""
+        """Advance one control step toward the current targets; return the configuration.
+
+        The configuration is returned as a new array: writing into it changes nothing of
+        the retargeter (its own is :attr:`q`).
+
+        Example:
+            >>> retargeter = Retargeter("shadow_hand")
+            >>> q = retargeter.step()
+            >>> q[:] = 0.0
+            >>> bool(retargeter.q.any())
+            True
+        """
         if self.targets is not None:
             self.q = self.controller.step(self.q, self.targets, self.dt if dt is None else dt)
-        return self.q
+        return self.q.copy()
 
+    @_serialized
     def robot_points(self, q: np.ndarray | None = None) -> np.ndarray:
         """World positions (21, 3) [m] of the robot's keypoint points at ``q``."""
         self.robot.forward(self._data, self.q if q is None else q)
         return self.robot.keypoint_positions(self._data)
 
+    @_serialized
     def tracking_error(self, keypoints: Sequence[int] | None = None) -> float:
         """Mean distance [m] of the robot's ``keypoints`` (default: the fingertips of its
         driven fingers) at the current configuration from their current targets, in the
@@ -275,6 +313,7 @@ class Retargeter:
         return float(np.mean(np.linalg.norm(reached - self.targets.hand_points[points],
                                             axis=-1)))
 
+    @_serialized
     def run(self, hpe_t: np.ndarray, keypoints: np.ndarray, hpe_rate: float | None = None,
             duration: float | None = None, progress: bool | None = False, *,
             duplicate_times: str = "drop", max_bytes: int | None = None) -> RetargetResult:

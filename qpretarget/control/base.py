@@ -48,8 +48,8 @@ class ControllerStats:
         clamped_steps: Steps whose raw result left the limits by more than
             :data:`CLAMP_COUNT_TOLERANCE` and was clamped.
         clamped_joints: Joint entries so clamped, summed over steps.
-        skipped_steps: Steps that held the configuration because the targets were not
-            finite.
+        skipped_steps: Steps that held the configuration because the targets (or the step
+            computed from them) were not finite.
         gain_clipped_steps: CLIK steps whose gain was clipped to 1 / dt.
         failed_solves: QP solves that failed; the step (or the level below the first of a
             hierarchy) kept what it had.

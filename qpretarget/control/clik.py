@@ -327,8 +327,9 @@ class CLIKController(Controller):
     def step(self, q: np.ndarray, targets: Targets, dt: float) -> np.ndarray:
         """Return the next configuration, ``q`` moved toward ``targets`` over ``dt``.
 
-        Targets whose tracked points (or palm pose, when given) are not finite are
-        skipped: the configuration is held and ``skipped_steps`` counts it.
+        Targets whose tracked points (or palm pose, when given) are not finite, or so far
+        off that the step overflows, are skipped: the configuration is held and
+        ``skipped_steps`` counts it.
 
         Args:
             q: Current configuration (nq,) [rad or m].
@@ -414,6 +415,11 @@ class CLIKController(Controller):
         # Back onto every coupling law: the step above follows it to first order only.
         for coupling in self._couplings:
             self._q_next[coupling.follower] = coupling.target(self._q_next)
+        if not math.isfinite(float(self._q_next.sum())):
+            # Finite targets far enough off overflow the step (1e308 m): hold, as for
+            # targets that are not finite, rather than return NaN within "limits".
+            self.stats.skipped_steps += 1
+            return self.clamp(q, out=np.empty_like(q))
         return self.clamp(self._q_next, out=np.empty_like(q))
 
 
