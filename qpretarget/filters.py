@@ -33,6 +33,7 @@ from .exceptions import (
     NonFiniteInput,
     UnknownFilter,
 )
+from .small_linalg import determinant_3x3
 
 __all__ = [
     "ArrayFilter",
@@ -111,7 +112,7 @@ def _proper_rotation(rotation: ArrayLike) -> np.ndarray:
     if matrix.shape != (3, 3):
         raise InvalidRotation(f"A rotation matrix must have shape (3, 3), got {matrix.shape}.")
     deviation = float(np.linalg.norm(matrix.T @ matrix - np.eye(3)))
-    determinant = float(np.linalg.det(matrix))
+    determinant = determinant_3x3(matrix)
     if deviation > ROTATION_TOLERANCE or determinant <= 0.0:
         raise InvalidRotation(
             f"The matrix is not a proper rotation (|R^T R - I| = {deviation:.2e}, "

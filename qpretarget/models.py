@@ -53,6 +53,8 @@ __all__ = [
     "KeypointSite",
     "RobotModel",
     "assets_dir",
+    "joint_equality_slope",
+    "joint_equality_target",
     "load_model",
     "maps_dir",
 ]
@@ -322,23 +324,59 @@ class JointCoupling:
 
     def target(self, q: np.ndarray) -> np.ndarray:
         """Where the follower must be at ``q`` (nq,) or (N, nq) [rad or m]."""
-        c0, c1, c2, c3, c4 = self.polycoef
         if self.leader is None:
-            return np.asarray(self.follower_zero + c0 + 0.0 * q[..., self.follower])
-        x = q[..., self.leader] - self.leader_zero
-        return self.follower_zero + c0 + x * (c1 + x * (c2 + x * (c3 + x * c4)))
+            return np.asarray(self.follower_zero + self.polycoef[0] + 0.0 * q[..., self.follower])
+        return self.target_at(q[..., self.leader])
 
     def slope(self, q: np.ndarray) -> np.ndarray:
         """:math:`dq_f / dq_l` at ``q`` (0 without a leader)."""
-        _, c1, c2, c3, c4 = self.polycoef
         if self.leader is None:
             return np.zeros(np.shape(q)[:-1])
-        x = q[..., self.leader] - self.leader_zero
-        return c1 + x * (2.0 * c2 + x * (3.0 * c3 + x * 4.0 * c4))
+        return self.slope_at(q[..., self.leader])
+
+    def target_at(self, leader_q: np.ndarray | float) -> np.ndarray:
+        """Where the follower must be with the leader at ``leader_q`` [rad or m] (the law
+        as a function of the leader alone)."""
+        return joint_equality_target(np.asarray(leader_q, dtype=float), self.polycoef,
+                                     self.leader_zero, self.follower_zero)
+
+    def slope_at(self, leader_q: np.ndarray | float) -> np.ndarray:
+        """:math:`dq_f / dq_l` with the leader at ``leader_q``."""
+        return joint_equality_slope(np.asarray(leader_q, dtype=float), self.polycoef,
+                                    self.leader_zero)
 
     def residual(self, q: np.ndarray) -> np.ndarray:
         """:math:`q_f - \text{target}`, zero on the law [rad or m]."""
         return q[..., self.follower] - self.target(q)
+
+
+def joint_equality_target(leader_q: np.ndarray, polycoef: Any, leader_zero: Any,
+                          follower_zero: Any) -> np.ndarray:
+    r"""MuJoCo's joint-equality law :math:`q_f = q_{f,0} + p(q_l - q_{l,0})`, the quartic
+    :math:`p` of ``polycoef`` :math:`(c_0, \dots, c_4)` (Horner's form).
+
+    The coefficients and zeros may be arrays, one entry per coupled joint (``polycoef``
+    then (5, n)), to evaluate several couplings at once.
+
+    Example:
+        >>> float(joint_equality_target(np.array(0.5), (0.1, 2.0, 0.0, 0.0, 0.0), 0.0, 0.0))
+        1.1
+    """
+    c0, c1, c2, c3, c4 = polycoef
+    x = leader_q - leader_zero
+    return follower_zero + c0 + x * (c1 + x * (c2 + x * (c3 + x * c4)))
+
+
+def joint_equality_slope(leader_q: np.ndarray, polycoef: Any, leader_zero: Any) -> np.ndarray:
+    """The derivative :math:`dq_f / dq_l` of :func:`joint_equality_target`.
+
+    Example:
+        >>> float(joint_equality_slope(np.array(1.0), (0.0, 1.0, 0.5, 0.0, 0.0), 0.0))
+        2.0
+    """
+    _, c1, c2, c3, c4 = polycoef
+    x = leader_q - leader_zero
+    return c1 + x * (2.0 * c2 + x * (3.0 * c3 + x * 4.0 * c4))
 
 
 @dataclass

@@ -285,6 +285,9 @@ class Preprocessor:
         self.keypoint_filter = _build_keypoint_filter(keypoint_filter, self.alpha,
                                                       filter_params)
         self.pose_filter: PoseFilter = PoseLowPassFilter(self.pose_alpha)
+        # A low-pass filter with alpha 1 returns each reading as it is: its fit is the
+        # reading's (checked bit for bit, as another filter object may be set later).
+        self._passes_through = self.alpha == 1.0
         self.reference_points = robot.hand_frame_keypoints()
         # The hand pose is fitted on the palm points the robot's map gives (at least three,
         # not on one line), checked once here rather than in every reading's fit. A
@@ -362,7 +365,7 @@ class Preprocessor:
         ``points`` are checked already: (21, 3), finite.
         """
         if self.registration == "wrist-frame":
-            return wrist_frame_transform(points)
+            return wrist_frame_transform(points, check=False)
         return umeyama(points[self._palm_rows], self.palm_reference, check_target=False,
                        check_source=False)
 
@@ -550,11 +553,14 @@ class Preprocessor:
                 return None
         self._last_time = t
         filtered = self.keypoint_filter.update(points, t)
-        try:
-            filtered_similarity = self._fit(filtered)
-        except DegeneratePointSet as error:  # a blend of good readings, in theory only
-            self._skip("degenerate", str(error), error)
-            return None
+        if self._passes_through and np.array_equal(filtered, points):
+            filtered_similarity = similarity  # no filtering (alpha 1): the same fit
+        else:
+            try:
+                filtered_similarity = self._fit(filtered)
+            except DegeneratePointSet as error:  # a blend of good readings, in theory only
+                self._skip("degenerate", str(error), error)
+                return None
         hand_points = self.scaler.scale(filtered_similarity.apply(filtered), check=False)
         # The unfiltered targets are for lag measurements only: made when asked for.
         # (Registered now, into a new array: the caller may reuse the reading's buffer.)

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike
 
 from .exceptions import DegeneratePointSet, InvalidKeypoints, InvalidRotation, NonFiniteInput
 from .keypoints import NUM_KEYPOINTS, PALM_INDICES
+from .small_linalg import cross_3, determinant_3x3, norm_3
 
 __all__ = [
     "HANDEDNESS_INDICES",
@@ -75,13 +76,6 @@ def _points(points: ArrayLike, what: str) -> np.ndarray:
             "(qpretarget.keypoints.frame_is_finite)."
         )
     return array
-
-
-def _determinant_3x3(matrix: np.ndarray) -> float:
-    """The determinant of a 3x3 matrix by its formula: every reading takes a few, and
-    ``np.linalg.det`` costs more than the whole product it is applied to."""
-    (a, b, c), (e, f, g), (h, i, j) = matrix.tolist()
-    return a * (f * j - g * i) - b * (e * j - g * h) + c * (e * i - f * h)
 
 
 def _check_spread(centred: np.ndarray, raw: np.ndarray, what: str, rank_tol: float) -> None:
@@ -175,7 +169,7 @@ class Similarity:
     @property
     def is_proper(self) -> bool:
         """True when the rotation is a proper rotation (det +1), not a reflection."""
-        return _determinant_3x3(self.rotation) > 0.0
+        return determinant_3x3(self.rotation) > 0.0
 
     @property
     def matrix(self) -> np.ndarray:
@@ -334,7 +328,7 @@ def umeyama(source: ArrayLike, target: ArrayLike, with_scale: bool = True,
     u, d, vt = np.linalg.svd(covariance)
     signs = np.ones(3)
     # det U det V^T = det(U V^T), whose sign is that of one 3x3 determinant.
-    if not allow_reflection and _determinant_3x3(u @ vt) < 0.0:
+    if not allow_reflection and determinant_3x3(u @ vt) < 0.0:
         signs[2] = -1.0
     rotation = (u * signs) @ vt
     if with_scale:
@@ -411,7 +405,7 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
     if not d[0] > 0.0:
         return 0.0
     # det U det V^T = det(U V^T): the sign of one 3x3 determinant.
-    sign = 1.0 if _determinant_3x3(u @ vt) > 0.0 else -1.0
+    sign = 1.0 if determinant_3x3(u @ vt) > 0.0 else -1.0
     return sign * float(d[2] / d[0])
 
 
@@ -419,13 +413,6 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
 #: that dex-retargeting's hand URDFs are built in (a right hand), as dex-retargeting's
 #: MediaPipe front end applies it (its ``OPERATOR2MANO_RIGHT``): a proper rotation.
 OPERATOR_TO_MANO = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of two 3-vectors, written out (numpy's general one costs more than the
-    arithmetic on a reading's path)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
 
 
 def wrist_frame(points: ArrayLike) -> np.ndarray:
@@ -452,29 +439,36 @@ def wrist_frame(points: ArrayLike) -> np.ndarray:
         >>> bool(np.allclose(frame @ frame.T, np.eye(3))), float(round(np.linalg.det(frame), 9))
         (True, 1.0)
     """
-    array = _points(points, "hand")
+    return _wrist_axes(_points(points, "hand"))
+
+
+def _wrist_axes(array: np.ndarray) -> np.ndarray:
+    """:func:`wrist_frame` of points checked already."""
     wrist, index, middle = array[0], array[5], array[9]
-    normal = _cross(index - wrist, middle - wrist)
-    normal_size = float(np.sqrt(normal @ normal))
+    normal = cross_3(index - wrist, middle - wrist)
+    normal_size = norm_3(normal)
     x_vector = wrist - middle
-    scale = float(np.sqrt(x_vector @ x_vector)) * float(np.linalg.norm(index - wrist))
+    scale = norm_3(x_vector) * norm_3(index - wrist)
     if not normal_size > 1e-9 * scale:
         raise DegeneratePointSet(
             "The wrist and the index and middle MCPs are on one line; their plane, which "
             "fixes the hand's frame, is not defined.")
     normal = normal / normal_size
     x_axis = x_vector - (x_vector @ normal) * normal
-    x_axis = x_axis / float(np.sqrt(x_axis @ x_axis))
-    z_axis = _cross(x_axis, normal)
+    x_axis = x_axis / norm_3(x_axis)
+    z_axis = cross_3(x_axis, normal)
     if z_axis @ (index - middle) < 0.0:
         normal, z_axis = -normal, -z_axis
-    return np.stack([x_axis, normal, z_axis], axis=1)
+    return np.array([x_axis, normal, z_axis]).T  # the axes as columns
 
 
-def wrist_frame_transform(points: ArrayLike) -> Similarity:
+def wrist_frame_transform(points: ArrayLike, *, check: bool = True) -> Similarity:
     """The rigid transform that puts a reading into the MANO hand frame of
     :func:`wrist_frame` (the wrist at the origin): ``apply(p) = (p - w) R M`` with
     :math:`R` the wrist frame and :math:`M` :data:`OPERATOR_TO_MANO`.
+
+    ``check=False`` skips the check that ``points`` are an (n, 3) array of finite numbers,
+    for points the caller has checked (the pipeline checks each reading once).
 
     Example:
         >>> points = np.zeros((21, 3))
@@ -482,8 +476,8 @@ def wrist_frame_transform(points: ArrayLike) -> Similarity:
         >>> wrist_frame_transform(points + 1.0).apply(points[0] + 1.0)
         array([0., 0., 0.])
     """
-    array = _points(points, "hand")
-    rotation = (wrist_frame(array) @ OPERATOR_TO_MANO).T
+    array = _points(points, "hand") if check else np.asarray(points, dtype=float)
+    rotation = (_wrist_axes(array) @ OPERATOR_TO_MANO).T
     # Orthonormal by construction: two unit axes and their cross product.
     return Similarity._of_fit(1.0, rotation, -rotation @ array[0])
 

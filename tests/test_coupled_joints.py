@@ -73,3 +73,40 @@ def test_the_results_file_holds_every_joints_column_and_the_residual(coupled, tm
         law = coupled.joint_couplings[1]
         np.testing.assert_allclose(q[:, law.follower], law.target(q), atol=1e-9)
         assert out["coupling_residual"].shape == (len(q),)
+
+
+def test_the_joint_equality_rows_are_minks_equality_rows(coupled) -> None:
+    """The QP controllers state joint equalities from q (JointEqualityLaws in a
+    TendonCouplingTask); mink's EqualityConstraintTask reads the same rows from MuJoCo's
+    constraint arrays. Same errors and Jacobians at random configurations."""
+    import mink
+
+    from qpretarget.control.qp_controller import equality_task
+    from qpretarget.tasks import TendonCouplingTask
+
+    ours = equality_task(coupled)
+    assert isinstance(ours, TendonCouplingTask)
+    minks = mink.EqualityConstraintTask(coupled.model, cost=1.0, gain=1.0)
+    configuration = mink.Configuration(coupled.model)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        configuration.update(rng.uniform(coupled.lower, coupled.upper))
+        np.testing.assert_allclose(ours.compute_error(configuration),
+                                   minks.compute_error(configuration), atol=1e-12)
+        np.testing.assert_allclose(ours.compute_jacobian(configuration),
+                                   minks.compute_jacobian(configuration), atol=1e-12)
+
+
+def test_a_model_with_other_equalities_keeps_minks_task(tmp_path) -> None:
+    """A weld or connect equality has no law in q: mink's task states every equality."""
+    import mink
+
+    from qpretarget.control.qp_controller import equality_task
+
+    text = load_model("shadow_hand").to_xml().replace(
+        "</mujoco>", EQUALITIES.replace("</equality>", '<connect body1="ffdistal" '
+                                        'body2="mfdistal" anchor="0 0 0"/></equality>')
+        + "\n</mujoco>")
+    path = tmp_path / "welded.xml"
+    path.write_text(text)
+    assert isinstance(equality_task(load_model(str(path))), mink.EqualityConstraintTask)

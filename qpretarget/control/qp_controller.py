@@ -56,7 +56,12 @@ from ..solvers.backend import clip
 from ..solvers.registry import installed_solvers
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask, TendonCouplingTask
-from ..tasks.coupling_law import CouplingLaw, LinearCouplingLaw, PolynomialCouplingLaw
+from ..tasks.coupling_law import (
+    CouplingLaw,
+    JointEqualityLaws,
+    LinearCouplingLaw,
+    PolynomialCouplingLaw,
+)
 from ..tasks.keypoint_position_task import KeypointPositionTask
 from .base import Controller
 from .task_list import Revision, TaskList, is_single
@@ -90,6 +95,42 @@ class Velocity(Check):
     def data(self, name: str, value: Any) -> Any:
         return list(value) if isinstance(value, tuple) else value
 
+
+
+def equality_task(robot: RobotModel) -> mink.Task | None:
+    """The hard task of a model's equality constraints, or None for a model without any.
+
+    Joint equalities alone (URDF mimic joints, MJCF ``<equality><joint>``, each with a
+    leader) are stated from ``q`` by a :class:`~qpretarget.tasks.TendonCouplingTask` with
+    their own laws (:class:`~qpretarget.tasks.JointEqualityLaws`): the rows of
+    mink's ``EqualityConstraintTask`` without reading MuJoCo's constraint arrays, which
+    cost a dense copy of the constraint Jacobian and a mask at every solve. Any other
+    equality (connect, weld, tendon) keeps mink's task.
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> equality_task(load_model("shadow_hand")) is None
+        True
+    """
+    if not robot.has_equalities:
+        return None
+    model = robot.model
+    couplings = robot.joint_couplings
+    active = int(np.count_nonzero(model.eq_active0))
+    qpos_joint = {int(model.jnt_qposadr[j]): j for j in range(model.njnt)}
+    pairs = [(_joint_name(model, qpos_joint[c.follower]),
+              _joint_name(model, qpos_joint[c.leader])) for c in couplings
+             if c.leader is not None]
+    if len(pairs) != len(couplings) or len(couplings) != active or any(
+            not name for pair in pairs for name in pair):
+        return mink.EqualityConstraintTask(model, cost=1.0, gain=1.0)
+    return TendonCouplingTask(robot, pairs=pairs, law=JointEqualityLaws(couplings), cost=1.0,
+                              gain=1.0)
+
+
+def _joint_name(model: mujoco.MjModel, joint: int) -> str:
+    """A joint's name ("" when it has none)."""
+    return mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint) or ""
 
 
 def coupling_law_to_dict(law: CouplingLaw) -> dict[str, Any]:
@@ -399,14 +440,11 @@ class QPController(Controller):
         self.tasks = TaskList(tasks, kind="task", revision=self._revision,
                               owner=f"{name}'s tasks")
         hard: list[Any] = [self.coupling_task] if config.coupling == "hard" else []
-        if robot.has_equalities:
-            # The model's own equality constraints (MJCF <equality>, URDF mimic joints):
-            # hard rows at every solve, dead-beat, as mink states them.
-            self.equality_task: mink.EqualityConstraintTask | None = \
-                mink.EqualityConstraintTask(model, cost=1.0, gain=1.0)
+        #: The model's own equality constraints (MJCF <equality>, URDF mimic joints) as
+        #: hard rows at every solve, dead-beat; None for a model without them.
+        self.equality_task: mink.Task | None = equality_task(robot)
+        if self.equality_task is not None:
             hard.append(self.equality_task)
-        else:
-            self.equality_task = None
         self._couplings = robot.joint_couplings
         self.constraints = TaskList(hard, kind="task", revision=self._revision,
                                     owner=f"{name}'s constraints")

@@ -3,6 +3,7 @@
 from mink import PostureTask as PostureTask
 
 from .coupling_law import CouplingLaw as CouplingLaw
+from .coupling_law import JointEqualityLaws as JointEqualityLaws
 from .coupling_law import LinearCouplingLaw as LinearCouplingLaw
 from .coupling_law import PolynomialCouplingLaw as PolynomialCouplingLaw
 from .dip_task import DipTask as DipTask
@@ -19,6 +20,7 @@ __all__ = [
     "DipTask",
     "FingerPointTask",
     "FingertipTask",
+    "JointEqualityLaws",
     "GraspAssistTask",
     "KeypointPositionTask",
     "LinearCouplingLaw",

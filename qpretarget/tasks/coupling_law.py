@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..exceptions import InvalidParameter
+from ..models import JointCoupling, joint_equality_slope, joint_equality_target
 
 
 class CouplingLaw(abc.ABC):
@@ -103,3 +104,45 @@ class PolynomialCouplingLaw(CouplingLaw):
         slope = np.polynomial.polynomial.polyder(self.coefficients)
         return np.asarray(np.polynomial.polynomial.polyval(
             np.asarray(q_j2, dtype=float), slope))
+
+
+class JointEqualityLaws(CouplingLaw):
+    r"""The laws of a model's own joint equalities (MJCF ``<equality><joint>``, URDF
+    ``<mimic>``), one per coupled pair, as one law evaluated for all pairs at once:
+    :math:`q_{f,i} = q_{f0,i} + p_i(q_{l,i} - q_{l0,i})`, MuJoCo's ``polycoef`` quartic
+    :math:`p_i` (:func:`~qpretarget.models.joint_equality_target`).
+
+    Unlike the element-wise laws, ``value`` and ``derivative`` take the leaders' positions
+    of every pair, in the order of ``couplings`` (last axis of length ``len(couplings)``).
+    With it a :class:`~qpretarget.tasks.TendonCouplingTask` states a model's joint
+    equalities from ``q`` alone: the rows of mink's ``EqualityConstraintTask``, which
+    reads them from MuJoCo's constraint arrays (a mask and a dense copy of the constraint
+    Jacobian at every solve).
+
+    Example:
+        >>> from qpretarget.models import JointCoupling
+        >>> laws = JointEqualityLaws([JointCoupling(1, 0, (0.1, 2.0, 0.0, 0.0, 0.0)),
+        ...                           JointCoupling(3, 2, (0.0, 0.5, 0.0, 0.0, 0.0))])
+        >>> laws.value([0.5, 0.5]), laws.derivative([0.5, 0.5])
+        (array([1.1 , 0.25]), array([2. , 0.5]))
+    """
+
+    def __init__(self, couplings: Sequence[JointCoupling]) -> None:
+        self.couplings = tuple(couplings)
+        self._polycoef = np.array([c.polycoef for c in self.couplings], dtype=float).T
+        self._leader_zero = np.array([c.leader_zero for c in self.couplings], dtype=float)
+        self._follower_zero = np.array([c.follower_zero for c in self.couplings],
+                                       dtype=float)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({list(self.couplings)!r})"
+
+    def value(self, q_j2: npt.ArrayLike) -> np.ndarray:
+        """The followers' positions [rad or m] at the leaders' positions ``q_j2``."""
+        return joint_equality_target(np.asarray(q_j2, dtype=float), self._polycoef,
+                                     self._leader_zero, self._follower_zero)
+
+    def derivative(self, q_j2: npt.ArrayLike) -> np.ndarray:
+        """:math:`dq_f/dq_l` per pair at ``q_j2``."""
+        return joint_equality_slope(np.asarray(q_j2, dtype=float), self._polycoef,
+                                    self._leader_zero)
