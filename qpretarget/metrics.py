@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .exceptions import InvalidParameter
-from .keypoints import DIP_POINTS, FINGER_CHAINS, FINGER_POINT_INDICES, TIP_POINTS
+from .keypoints import DIP_POINTS, FINGER_CHAINS, FINGER_POINT_INDICES, PALM_INDICES, TIP_POINTS
 from .results import RetargetResult
 
 __all__ = [
@@ -212,6 +212,8 @@ class Summary:
     joints) over the run [rad or m]; 0 for a model without them."""
     recalibrations: int = 0
     """Times the HPE frame's calibration was taken again (its first reading an outlier)."""
+    coupled_joints: int = 0
+    """The model's coupled joints (joint equalities, URDF mimic joints)."""
 
     def as_dict(self) -> dict:
         """The summary as a plain dict (for JSON)."""
@@ -250,8 +252,13 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
     unfiltered = result.extra.get("desired_unfiltered")
     lag = float("nan")
     if unfiltered is not None and len(rows) > 3:
-        lag = estimate_lag(result.t[rows], unfiltered[rows][:, tips] - unfiltered[rows][:, :1],
-                           result.robot_points[rows][:, tips] - result.robot_points[rows][:, :1])
+        # The fingers' motion, relative to the palm (its first mapped point; a map that
+        # names none, a dex-retargeting config, has its targets in the wrist's frame).
+        anchor = [next((i for i in PALM_INDICES if mapped[i]), None)]
+        reference, reached = unfiltered[rows], result.robot_points[rows]
+        if anchor[0] is not None:
+            reference, reached = reference - reference[:, anchor], reached - reached[:, anchor]
+        lag = estimate_lag(result.t[rows], reference[:, tips], reached[:, tips])
     palm_position_mm = palm_rotation_deg = float("nan")
     palm, palm_target = result.extra.get("palm_pose"), result.extra.get("palm_target")
     if palm is not None and palm_target is not None and len(rows):
@@ -289,6 +296,7 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
         coupling_residual_rad=float(np.max(result.extra["coupling_residual"], initial=0.0))
         if "coupling_residual" in result.extra else 0.0,
         recalibrations=int(result.settings.get("recalibrations", 0)),
+        coupled_joints=int(result.settings.get("coupled_joints", 0)),
     )
 
 
@@ -301,7 +309,8 @@ def format_summary(summary: Summary) -> str:
         + (f", calibration taken again {summary.recalibrations}x (its reading an outlier)"
            if summary.recalibrations else ""),
         f"  error (mean, 10 Hz)   all joints {summary.all_joints_mm:7.2f} mm   "
-        f"fingertips {summary.fingertips_mm:7.2f} mm   DIPs {summary.dips_mm:7.2f} mm",
+        f"fingertips {summary.fingertips_mm:7.2f} mm   DIPs "
+        + (f"{summary.dips_mm:7.2f} mm" if np.isfinite(summary.dips_mm) else "none mapped"),
         f"  converged (last 10%)  all joints {summary.final_all_joints_mm:7.2f} mm   "
         f"fingertips {summary.final_fingertips_mm:7.2f} mm",
         "  per finger (sum of its points) " + "  ".join(
@@ -311,8 +320,8 @@ def format_summary(summary: Summary) -> str:
         + (f", failed solves {summary.failed_solves} (held), projected solves "
            f"{summary.projected_solves}" if summary.failed_solves is not None else ""),
     ]
-    if summary.coupling_residual_rad:
-        lines.append("  coupled joints         largest residual "
+    if summary.coupled_joints or summary.coupling_residual_rad:
+        lines.append(f"  coupled joints {summary.coupled_joints}      largest residual "
                      f"{summary.coupling_residual_rad:.2e}")
     if np.isfinite(summary.palm_position_mm):
         lines.append(f"  palm (arm) error       position {summary.palm_position_mm:7.2f} mm   "

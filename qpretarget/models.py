@@ -526,6 +526,32 @@ class RobotModel:
         """
         return tuple(DIP_INDICES[f] for f in self.fingers if self.mapped[DIP_INDICES[f]])
 
+    def secondary_point(self, finger: str) -> int | None:
+        """The point of a finger's second task (:class:`~qpretarget.tasks.DipTask`): its
+        DIP (thumb: IP) where the map gives one, else the mapped point nearest below the
+        tip above the finger's base (the PIP or the thumb MCP a dex-retargeting config
+        names beside the tips); None when the map gives none.
+
+        Example:
+            >>> load_model("shadow_hand").secondary_point("index")
+            7
+        """
+        for index in reversed(FINGER_CHAINS[finger][1:-1]):
+            if self.mapped[index]:
+                return index
+        return None
+
+    @property
+    def secondary_points(self) -> tuple[int, ...]:
+        """:meth:`secondary_point` of each driven finger that has one, in finger order.
+
+        Example:
+            >>> load_model("shadow_hand").secondary_points == load_model("shadow_hand").dip_points
+            True
+        """
+        points = (self.secondary_point(f) for f in self.fingers)
+        return tuple(p for p in points if p is not None)
+
     @property
     def palm_points(self) -> tuple[int, ...]:
         """The mapped points of :data:`~qpretarget.keypoints.PALM_INDICES`, which the hand

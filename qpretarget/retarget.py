@@ -451,6 +451,7 @@ class Retargeter:
                         readings_skipped=sum(skipped.values()),
                         readings_mirrored=stats.mirrored, hand_changes=stats.hand_changes,
                         recalibrations=stats.recalibrations,
+                        coupled_joints=len(self.robot.joint_couplings),
                         controller_stats=self.controller.stats.as_dict())
         return RetargetResult(
             t=times, q=q_log, joint_names=np.asarray(self.robot.joint_names),

@@ -10,6 +10,7 @@ from conftest import shared_file
 
 from qpretarget import Retargeter
 from qpretarget.io import read_keypoints
+from qpretarget.keypoints import KEYPOINT_NAMES
 from qpretarget.metrics import summarize
 from qpretarget.models import KeypointMap, load_model
 
@@ -76,6 +77,12 @@ def test_a_dex_retargeting_config_runs_as_it_ships_on_a_floating_base(hand, land
     assert summary.joint_limit_violations == 0 and summary.coupling_residual_rad < 1e-6
     # The underactuated Inspire hand (6 motors for 12 joints) cannot meet every tip.
     assert summary.fingertips_mm < (15.0 if hand == "inspire" else 2.0)
+    # Every point the config names is tracked: the tips, and the PIPs (thumb: MCP) that
+    # all but the Inspire's name beside them; no wrist is mapped, and the lag is measured.
+    named = set(kmap.entries)
+    tracked = {KEYPOINT_NAMES[i] for i in retargeter.controller.tracked_points}
+    assert tracked == named
+    assert np.isfinite(summary.lag_s)
     # OUT.npz's model_xml + model_assets compile with plain MuJoCo to the model that ran.
     compiled = mujoco.MjModel.from_xml_string(robot.to_xml(), assets=robot.xml_assets())
     data = mujoco.MjData(compiled)

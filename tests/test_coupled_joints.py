@@ -110,3 +110,15 @@ def test_a_model_with_other_equalities_keeps_minks_task(tmp_path) -> None:
     path = tmp_path / "welded.xml"
     path.write_text(text)
     assert isinstance(equality_task(load_model(str(path))), mink.EqualityConstraintTask)
+
+
+def test_the_summary_names_the_coupled_joints_even_at_a_zero_residual(coupled) -> None:
+    from qpretarget.metrics import format_summary
+
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=30.0)
+    summary = summarize(Retargeter(coupled).run(hpe_t, frames))
+    assert summary.coupled_joints == 2
+    assert summary.coupling_residual_rad < 1e-6
+    assert "coupled joints 2" in format_summary(summary)
+    plain = summarize(Retargeter(load_model("shadow_hand")).run(hpe_t, frames))
+    assert plain.coupled_joints == 0 and "coupled joints" not in format_summary(plain)

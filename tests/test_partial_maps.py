@@ -95,18 +95,30 @@ def test_nothing_drives_a_finger_the_map_leaves_out(four_fingers) -> None:
     assert np.ptp(partial.q[:, little], axis=0).max() < 0.05  # the little finger holds
 
 
-def test_a_finger_without_a_dip_gets_its_tip_task_alone() -> None:
+def test_a_finger_without_a_dip_tracks_the_mapped_point_below_its_tip() -> None:
+    """Where the map gives no DIP the second task drives the point nearest below the tip
+    (a dex-retargeting config's PIP), so every point a map names is tracked; a finger
+    with nothing mapped between base and tip gets its tip task alone."""
     robot = load_model("shadow_hand", map_without("index_dip"))
     assert robot.dip_points == (3, 11, 15, 19)
+    assert robot.secondary_points == (3, 6, 11, 15, 19)
     for name in ("qp-weighted", "clik-prioritized", "clik-augmented"):
         controller = make_controller(name, robot)
         assert KEYPOINT_INDEX["index_dip"] not in controller.tracked_points
+        assert KEYPOINT_INDEX["index_pip"] in controller.tracked_points
         assert KEYPOINT_INDEX["index_tip"] in controller.tracked_points
+    assert DipTask(robot, "index").keypoint_name == "index_pip"
+    bare = load_model("shadow_hand", map_without("index_dip", "index_pip"))
+    assert bare.secondary_point("index") is None  # the MCP, the finger's base, is not taken
+    for name in ("qp-weighted", "clik-prioritized", "clik-augmented"):
+        tracked = make_controller(name, bare).tracked_points
+        assert not {5, 6, 7} & set(tracked) and 8 in tracked
     with pytest.raises(InvalidTaskDefinition, match="index_dip"):
-        DipTask(robot, "index")
+        DipTask(bare, "index")
     hpe_t, frames = stream(1.0)
-    result = Retargeter(robot, controller="clik-prioritized").run(hpe_t, frames)
-    assert np.isfinite(result.q).all()
+    for hand in (robot, bare):
+        result = Retargeter(hand, controller="clik-prioritized").run(hpe_t, frames)
+        assert np.isfinite(result.q).all()
 
 
 def test_a_finger_without_its_base_point_is_driven_but_not_scaled() -> None:
@@ -167,3 +179,16 @@ def test_the_command_line_retargets_with_a_partial_map_and_writes_nan_for_the_re
 
 def test_every_registered_controller_is_covered() -> None:
     assert set(CONTROLLER_NAMES) <= set(CONTROLLERS)
+
+
+def test_a_map_without_dips_or_wrist_summarises_without_nan_in_words() -> None:
+    """No DIP mapped: the summary says so instead of printing nan."""
+    from qpretarget.metrics import format_summary
+
+    dipless = load_model("shadow_hand", map_without(
+        "thumb_ip", "index_dip", "middle_dip", "ring_dip", "little_dip"))
+    hpe_t, frames = stream(2.0)
+    summary = summarize(Retargeter(dipless).run(hpe_t, frames))
+    assert np.isnan(summary.dips_mm)
+    assert "DIPs none mapped" in format_summary(summary) and " nan " not in format_summary(summary)
+    assert np.isfinite(summary.lag_s)

@@ -212,8 +212,9 @@ class Controller(abc.ABC):
     @property
     def tracked_points(self) -> tuple[int, ...]:
         """Keypoint indices (MediaPipe order) whose targets this controller drives: by
-        default the robot's mapped fingertips and DIPs."""
-        return self.robot.tip_points + self.robot.dip_points
+        default the robot's mapped fingertips and their secondary points (the DIPs, or
+        where a map gives none the mapped point below the tip)."""
+        return self.robot.tip_points + self.robot.secondary_points
 
     #: Where the finger-point targets (given in the hand frame) are anchored: ``"hand"``,
     #: the palm where it is now (the arm and wrist cannot move a finger point relative to

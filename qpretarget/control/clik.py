@@ -29,7 +29,6 @@ from typing import Any, ClassVar
 import mink
 import numpy as np
 
-from ..keypoints import DIP_INDICES
 from ..models import RobotModel
 from ..settings import Choice, Config, Flag, Number, setting
 from ..targets import Targets
@@ -244,7 +243,7 @@ class CLIKController(Controller):
         #: The point tasks whose errors and Jacobians the law uses (hand frame).
         # The robot's driven fingers; a finger whose DIP the map leaves out has its tip task
         # alone (in every mode).
-        with_dip = [f for f in robot.fingers if robot.mapped[DIP_INDICES[f]]] \
+        with_dip = [f for f in robot.fingers if robot.secondary_point(f) is not None] \
             if self.uses_dip else []
         self.tip_tasks = [FingertipTask(robot, finger) for finger in robot.fingers]
         self.dip_tasks = [DipTask(robot, finger) for finger in with_dip]

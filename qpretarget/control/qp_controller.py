@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidParameter, SolverNotInstalled
-from ..keypoints import DIP_INDICES, KEYPOINT_NAMES
+from ..keypoints import KEYPOINT_NAMES
 from ..models import RobotModel
 from ..settings import (
     Check,
@@ -409,7 +409,7 @@ class QPController(Controller):
                           for f in robot.fingers]
         self.dip_tasks = ([DipTask(robot, f, cost=config.dip_cost, gain=gain,
                                    lm_damping=lm_damping, frame=frame)
-                           for f in robot.fingers if robot.mapped[DIP_INDICES[f]]]
+                           for f in robot.fingers if robot.secondary_point(f) is not None]
                           if config.dip_cost > 0 else [])
         self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         self._points = np.array([task.keypoint for task in self.point_tasks], dtype=int)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..keypoints import DIP_INDICES
+from ..models import RobotModel
 from .keypoint_position_task import FingerPointTask
 
 
@@ -20,6 +21,11 @@ class DipTask(FingerPointTask):
     on the J1 axis (the distal joint), so J1 barely moves it: use it together with the
     fingertip task, whose error J1 does change.
 
+    On a robot whose map gives the finger no DIP, the task drives the mapped point
+    nearest below the tip instead (:meth:`~qpretarget.models.RobotModel.secondary_point`:
+    the PIP or the thumb MCP that dex-retargeting's configs name beside the tips), so that
+    every point a map names is tracked.
+
     Attributes:
         finger: ``"thumb"``, ``"index"``, ``"middle"``, ``"ring"`` or ``"little"``.
 
@@ -33,3 +39,9 @@ class DipTask(FingerPointTask):
     """
 
     finger_points = DIP_INDICES
+
+    @classmethod
+    def point_of(cls, robot: RobotModel, finger: str) -> int:
+        """The finger's DIP, or where the map gives none its secondary point."""
+        point = robot.secondary_point(finger)
+        return cls.finger_points[finger] if point is None else point

@@ -834,5 +834,10 @@ class FingerPointTask(KeypointPositionTask):
         if finger not in FINGERS:
             raise UnknownFinger(finger, FINGERS)
         self.finger = finger
-        super().__init__(robot, self.finger_points[finger], cost=cost, gain=gain,
+        super().__init__(robot, self.point_of(robot, finger), cost=cost, gain=gain,
                          lm_damping=lm_damping, frame=frame)
+
+    @classmethod
+    def point_of(cls, robot: RobotModel, finger: str) -> int:
+        """The keypoint (MediaPipe index) this task drives on ``finger`` of ``robot``."""
+        return cls.finger_points[finger]
