@@ -43,6 +43,7 @@ __all__ = [
     "OneEuroFilter",
     "PoseFilter",
     "PoseLowPassFilter",
+    "QuaternionPoseFilter",
     "ROTATION_TOLERANCE",
     "filter_name",
     "make_filter",
@@ -119,8 +120,13 @@ def _proper_rotation(rotation: ArrayLike) -> np.ndarray:
             f"det = {determinant:.3f}). A reflection (det -1) usually means a left "
             "hand fitted to a right hand's points: mirror the keypoints before the fit."
         )
+    return _quaternion_of(matrix)
+
+
+def _quaternion_of(matrix: np.ndarray) -> np.ndarray:
+    """The unit quaternion (w, x, y, z) of a rotation matrix (3, 3), unchecked."""
     quaternion = np.empty(4)
-    mujoco.mju_mat2Quat(quaternion, matrix.reshape(9))
+    mujoco.mju_mat2Quat(quaternion, np.ascontiguousarray(matrix).reshape(9))
     return quaternion
 
 
@@ -185,19 +191,22 @@ class LowPassFilter:
         self._state = None
         self._step = None
 
-    def update(self, x: ArrayLike, t: float | None = None) -> np.ndarray:
+    def update(self, x: ArrayLike, t: float | None = None, *,
+               check: bool = True) -> np.ndarray:
         """Feed one HPE reading and return the filtered value (a copy).
 
         Args:
             x: The new reading; the first reading fixes the shape, e.g. (21, 3) [m].
             t: Time of the reading [s]; unused (the filter is per reading), accepted so
                 that every :class:`ArrayFilter` can be called the same way.
+            check: Check that ``x`` is finite; False for a reading the caller has checked
+                (it is still copied: the state never aliases the caller's buffer).
 
         Raises:
             NonFiniteInput: ``x`` holds NaN or infinity (the state is left unchanged).
             InvalidKeypoints: ``x`` has another shape than the first reading.
         """
-        reading = _finite_array(x, "reading")
+        reading = _finite_array(x, "reading") if check else np.array(x, dtype=float)
         if self._state is None:
             self._state = reading
             self._step = np.empty_like(reading)
@@ -214,11 +223,19 @@ class LowPassFilter:
         return self._state.copy()
 
 
-class _QuaternionPoseFilter:
+class QuaternionPoseFilter:
     """Eq. 2 on a pose: the position by :class:`LowPassFilter`, the rotation as a unit
     quaternion moved towards each reading by :meth:`_blend` (each subclass's rule).
 
     The state, the checks and the first reading are handled here, once.
+
+    Example:
+        >>> import numpy as np
+        >>> isinstance(PoseLowPassFilter(0.2), QuaternionPoseFilter)
+        True
+        >>> position, rotation = PoseLowPassFilter(0.2).update(np.zeros(3), np.eye(3))
+        >>> bool(np.allclose(rotation, np.eye(3)))
+        True
     """
 
     def __init__(self, alpha: float) -> None:
@@ -243,12 +260,15 @@ class _QuaternionPoseFilter:
         """The new unit quaternion from the old one and a reading (both (4,), wxyz)."""
         raise NotImplementedError
 
-    def update(self, position: ArrayLike, rotation: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    def update(self, position: ArrayLike, rotation: ArrayLike, *,
+               check: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Feed one pose reading and return the filtered (position, rotation matrix).
 
         Args:
             position: Position (3,) [m] (or HPE units; the filter does not care).
             rotation: Proper rotation matrix (3, 3).
+            check: Check both; False for a pose the caller has checked (the pipeline's
+                palm pose is finite, its rotation proper by construction).
 
         Raises:
             NonFiniteInput: The position or rotation holds NaN or infinity.
@@ -256,9 +276,13 @@ class _QuaternionPoseFilter:
         """
         # Validate both parts before touching either state, so a bad rotation cannot leave
         # the position filtered and the rotation not.
-        position_reading = _position_reading(position)
-        reading = _proper_rotation(rotation)
-        filtered_position = self._position.update(position_reading)
+        if check:
+            position_reading = _position_reading(position)
+            reading = _proper_rotation(rotation)
+        else:
+            position_reading = np.asarray(position, dtype=float)
+            reading = _quaternion_of(np.asarray(rotation, dtype=float))
+        filtered_position = self._position.update(position_reading, check=check)
         if self._quaternion is None or self.alpha == 1.0:
             self._quaternion = reading
         else:
@@ -266,7 +290,7 @@ class _QuaternionPoseFilter:
         return filtered_position, _rotation_matrix(self._quaternion)
 
 
-class PoseLowPassFilter(_QuaternionPoseFilter):
+class PoseLowPassFilter(QuaternionPoseFilter):
     r"""Eq. 2 applied to a rigid pose: position linearly, rotation by slerp.
 
     The paper filters the hand base pose "the same way" as the keypoints. Averaging rotation
@@ -325,7 +349,7 @@ class PoseLowPassFilter(_QuaternionPoseFilter):
         return quaternion
 
 
-class LinearQuaternionPoseFilter(_QuaternionPoseFilter):
+class LinearQuaternionPoseFilter(QuaternionPoseFilter):
     r"""Eq. 2 on the palm pose as the authors' code applies it: quaternions blended linearly.
 
     .. math::

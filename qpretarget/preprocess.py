@@ -24,7 +24,14 @@ from .exceptions import (
     InvalidParameter,
     SkippedReadingWarning,
 )
-from .filters import ArrayFilter, PoseFilter, PoseLowPassFilter, filter_name, make_filter
+from .filters import (
+    ArrayFilter,
+    PoseFilter,
+    PoseLowPassFilter,
+    QuaternionPoseFilter,
+    filter_name,
+    make_filter,
+)
 from .keypoints import (
     FINGER_CHAINS,
     KEYPOINT_NAMES,
@@ -567,7 +574,11 @@ class Preprocessor:
         self._unfiltered_reading = similarity.apply(points)
         self._unfiltered = None
         hpe_palm = hand_pose_from_similarity(filtered_similarity)
-        hpe_palm = self.pose_filter.update(*hpe_palm)
+        if isinstance(self.pose_filter, QuaternionPoseFilter):
+            # Our filters take the checked pose as it is (finite, a proper rotation).
+            hpe_palm = self.pose_filter.update(*hpe_palm, check=False)
+        else:
+            hpe_palm = self.pose_filter.update(*hpe_palm)
         if self.hpe_to_world is None:
             self.hpe_to_world = _compose(self.home_palm_pose, _invert(hpe_palm))
         palm_position, palm_rotation = _compose(self.hpe_to_world, hpe_palm)

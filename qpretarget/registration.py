@@ -399,7 +399,7 @@ def handedness_of_covariance(source: np.ndarray, centred_target: np.ndarray) -> 
         0.25
     """
     centred_x = source - source.sum(axis=0) / len(source)
-    if not 1e-100 < float(np.max(np.abs(centred_x))) < 1e100:
+    if not 1e-100 < float(np.abs(centred_x).max()) < 1e100:
         centred_x /= _unit(centred_x) if np.any(centred_x) else 1.0
     u, d, vt = np.linalg.svd(centred_target.T @ centred_x)
     if not d[0] > 0.0:
