@@ -226,6 +226,16 @@ class Retargeter:
             self.settings["extra_limits"] = [type(limit).__name__
                                              for limit in controller.user_limits()]
 
+    def __getstate__(self) -> dict[str, Any]:
+        # A copy (pickle, deepcopy, a worker process) gets a lock of its own.
+        state = self.__dict__.copy()
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.RLock()
+
     @_serialized
     def reset(self, q: np.ndarray | None = None) -> None:
         """Return to ``q`` (default: the initial configuration) and forget all state."""

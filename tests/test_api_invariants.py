@@ -82,3 +82,16 @@ def test_targets_far_enough_to_overflow_a_step_hold_the_configuration(shadow_han
     assert np.all(np.isfinite(out))
     np.testing.assert_array_equal(out, np.clip(q, robot.lower, robot.upper))
     assert steps.stats.skipped_steps == 1
+
+
+def test_a_copy_of_a_retargeter_has_a_lock_of_its_own(shadow_hand) -> None:
+    import copy
+    import pickle
+
+    original = Retargeter(shadow_hand)
+    for duplicate in (copy.deepcopy(original), pickle.loads(pickle.dumps(original))):
+        assert duplicate._lock is not original._lock
+        with original._lock:  # held here: the copy must not wait for it
+            done = threading.Event()
+            threading.Thread(target=lambda d=duplicate, e=done: (d.step(), e.set())).start()
+            assert done.wait(10.0)
