@@ -112,7 +112,11 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
                      "hpe_rate": hpe_rate, "seed": seed,
                      "quick": quick, "plan": plan.__dict__,
                      "success_rule": "the object rises >= 5 cm above its resting height and "
-                                     "stays up >= 2 s without a break (physics state)",
+                                     "stays up and held >= 2 s without a break (physics "
+                                     "state; held: two hand geoms touch it, or it is "
+                                     "within the hand's reach of the palm); an object "
+                                     "that starts in collision, is thrown or drops "
+                                     "fails (failure_reason)",
                      "machine": {"python": platform.python_version(),
                                  "processor": platform.processor() or platform.machine()}},
         "wall_time": wall,
@@ -177,9 +181,15 @@ def report_markdown(results: dict[str, Any]) -> str:
     trials = results["trials"]
     if trials:
         lifts = np.array([entry["max_lift"] for entry in trials])
+        reasons: dict[str, int] = {}
+        for entry in trials:
+            if entry.get("failure_reason"):
+                reasons[entry["failure_reason"]] = reasons.get(entry["failure_reason"], 0) + 1
+        failures = ", ".join(f"{reason} {count}" for reason, count in sorted(reasons.items()))
         lines += ["## Per trial", "",
                   f"{len(trials)} trials in {results['wall_time']:.0f} s of wall time; "
-                  f"largest lift {lifts.max() * 100:.1f} cm. Each trial's record is "
+                  f"largest lift {lifts.max() * 100:.1f} cm; failures by reason: "
+                  f"{failures or 'none'}. Each trial's record is "
                   "`trials/<controller>_<object>_<plain|assist>_seed<N>.npz` "
                   "(render one with `qpretarget render FILE -o video.mp4`).", ""]
     return "\n".join(lines) + "\n"

@@ -127,6 +127,42 @@ class Simulation:
         """The object's orientation (w, x, y, z) now."""
         return self.data.qpos[self._object_adr + 3:self._object_adr + 7].copy()
 
+    def hand_geoms(self, palm_body: str) -> tuple[np.ndarray, np.ndarray]:
+        """Masks over the model's geoms: the hand's (the palm body ``palm_body`` and every
+        body below it) and the palm's own.
+
+        Raises:
+            InvalidParameter: When the model has no body ``palm_body``.
+        """
+        palm = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, palm_body)
+        if palm < 0:
+            raise InvalidParameter(f"The simulated model has no body {palm_body!r}, the "
+                                   "robot's palm.")
+        below = np.zeros(self.model.nbody, dtype=bool)
+        for body in range(self.model.nbody):
+            walk = body
+            while walk > 0 and walk != palm:
+                walk = int(self.model.body_parentid[walk])
+            below[body] = walk == palm
+        bodies = self.model.geom_bodyid
+        return below[bodies], bodies == palm
+
+    def object_contacts(self, hand: np.ndarray, palm: np.ndarray) -> ObjectContacts:
+        """The object's contacts now: how many hand geoms (``hand``, a geom mask from
+        :meth:`hand_geoms`) touch it, whether the palm (``palm``) is one, and its deepest
+        penetration into anything [m]."""
+        touching: set[int] = set()
+        deepest = 0.0
+        for contact in self.data.contact[:self.data.ncon]:
+            g1, g2 = int(contact.geom1), int(contact.geom2)
+            if self._object_geom not in (g1, g2):
+                continue
+            other = g2 if g1 == self._object_geom else g1
+            deepest = max(deepest, -float(contact.dist))
+            if hand[other]:
+                touching.add(other)
+        return ObjectContacts(len(touching), any(palm[g] for g in touching), deepest)
+
     def robot_object_contacts(self) -> int:
         """Contacts between the robot and the object now."""
         count = 0
@@ -138,6 +174,21 @@ class Simulation:
             elif g2 == self._object_geom and self._robot_bodies[body[g1]]:
                 count += 1
         return count
+
+
+@dataclass(frozen=True)
+class ObjectContacts:
+    """The object's contacts at one instant (:meth:`Simulation.object_contacts`).
+
+    Attributes:
+        hand_geoms: Distinct geoms of the hand touching the object.
+        palm: Whether one of them is the palm's.
+        penetration: The object's deepest penetration into any geom [m] (0 when none).
+    """
+
+    hand_geoms: int
+    palm: bool
+    penetration: float
 
 
 @dataclass
@@ -249,6 +300,10 @@ class SimulationLoop:
         self.realtime = realtime
         self.spin = spin
         self._kinematics = mujoco.MjData(retargeter.robot.model)
+        robot = retargeter.robot
+        palm = mujoco.mj_id2name(robot.model, mujoco.mjtObj.mjOBJ_BODY, robot.hand_body_id)
+        self._hand, self._palm = simulation.hand_geoms(palm or "")
+        self._palm_body = simulation.model.body(palm).id
 
     def run(self, hpe_t: np.ndarray, keypoints: np.ndarray, duration: float | None = None,
             record: bool = True, progress: bool = False) -> tuple[LoopStats, dict[str, Any]]:
@@ -261,7 +316,10 @@ class SimulationLoop:
             keypoints: Readings (N, 21, 3) [m] in the world (NaN frames are dropouts).
             duration: Simulated time [s] (default: to the last reading).
             record: Keep the per-cycle record (``t``, ``q``, ``ctrl``, ``qpos``,
-                ``object_pos``, ``object_quat``, ``keypoints``, ``contacts``, ``command``).
+                ``object_pos``, ``object_quat``, ``keypoints``, ``contacts``, ``command``;
+                for the judge: ``hand_geoms`` and ``palm_contact``, the object's contacts
+                with the hand, ``palm_distance`` [m] from the palm body's origin, and
+                ``start_penetration`` [m], the object's deepest penetration at the start).
             progress: Show a progress bar.
 
         Returns:
@@ -289,7 +347,12 @@ class SimulationLoop:
                    "object_pos": np.zeros((cycles, 3)), "object_quat": np.zeros((cycles, 4)),
                    "keypoints": np.full((cycles, 21, 3), np.nan),
                    "command": np.zeros((cycles, nq)), "contacts": np.zeros(cycles, dtype=int),
-                   "assist_active": np.zeros((cycles, 5), dtype=bool)}
+                   "assist_active": np.zeros((cycles, 5), dtype=bool),
+                   "hand_geoms": np.zeros(cycles, dtype=int),
+                   "palm_contact": np.zeros(cycles, dtype=bool),
+                   "palm_distance": np.zeros(cycles),
+                   "start_penetration": simulation.object_contacts(
+                       self._hand, self._palm).penetration}
         controller_time = np.zeros(cycles)
         cycle_time = np.zeros(cycles)
         misses = 0
@@ -336,6 +399,11 @@ class SimulationLoop:
                 log["keypoints"][k] = last_reading
                 log["command"][k] = command
                 log["contacts"][k] = simulation.robot_object_contacts()
+                touching = simulation.object_contacts(self._hand, self._palm)
+                log["hand_geoms"][k] = touching.hand_geoms
+                log["palm_contact"][k] = touching.palm
+                log["palm_distance"][k] = float(np.linalg.norm(
+                    data.xpos[self._palm_body] - log["object_pos"][k]))
                 if assist is not None:
                     log["assist_active"][k] = assist.task.active
             if self.realtime:

@@ -1,10 +1,14 @@
 """One grasp-and-lift trial: a scene, a demonstration, a controller, physics, a verdict.
 
 Success is judged from the physics state alone: the object's centre rises at least
-:data:`LIFT_THRESHOLD` above its resting height and stays up for :data:`HOLD_TIME` without
-a break. A trial's record (:func:`save_trial`) holds everything needed to judge or render it
-without this library: the MJCF simulated, the full ``qpos`` per control cycle, the robot's
-joints, the actuators' setpoints and the human keypoints.
+:data:`LIFT_THRESHOLD` above its resting height and stays up *and held* for
+:data:`HOLD_TIME` without a break, held meaning touched by at least two geoms of the hand
+(two fingers, or a finger and the palm) or within the hand's reach of its palm. An object
+that starts pressed into other geometry, is thrown out of the hand's reach or falls is a
+failure, with its reason (:data:`FAILURE_REASONS`). A trial's record (:func:`save_trial`)
+holds everything needed to judge or render it without this library: the MJCF simulated,
+the full ``qpos`` per control cycle, the robot's joints, the actuators' setpoints, the
+object's contacts with the hand and the human keypoints.
 
 Example:
     >>> import numpy as np
@@ -13,6 +17,9 @@ Example:
     >>> verdict = judge_lift(t, np.column_stack([0 * t, 0 * t, z]), rest_height=0.30)
     >>> verdict["success"], round(verdict["time_held"], 2), round(verdict["max_lift"], 3)
     (True, 2.48, 0.06)
+    >>> judge_lift(t, np.column_stack([0 * t, 0 * t, z]), rest_height=0.30,
+    ...            held=t < 2.0)["failure_reason"]  # up, but out of the hand from 2 s
+    'thrown'
 """
 
 from __future__ import annotations
@@ -39,26 +46,44 @@ from .scene import Scene, TrialModel
 LIFT_THRESHOLD = 0.05
 #: How long it must stay up without a break [s].
 HOLD_TIME = 2.0
+#: An object pressed deeper than this into other geometry when the trial starts starts in
+#: collision [m] (resting contacts penetrate MuJoCo's soft contacts by about a millimetre).
+START_PENETRATION = 0.003
+#: Why a trial failed (``failure_reason`` of ``results.json``), in the order judged:
+#: ``started_in_collision``, the object pressed into other geometry at the start (it would
+#: be launched); ``not_lifted``, never up by :data:`LIFT_THRESHOLD`; ``thrown``, up while
+#: out of the hand (no hold, beyond its reach); ``dropped``, up and held, but for less than
+#: :data:`HOLD_TIME`.
+FAILURE_REASONS: tuple[str, ...] = ("started_in_collision", "not_lifted", "thrown", "dropped")
 
 
 def judge_lift(t: np.ndarray, object_pos: np.ndarray, rest_height: float,
-               threshold: float = LIFT_THRESHOLD, hold_time: float = HOLD_TIME
+               threshold: float = LIFT_THRESHOLD, hold_time: float = HOLD_TIME, *,
+               held: np.ndarray | None = None, start_penetration: float = 0.0
                ) -> dict[str, Any]:
-    """Judge a lift from the object's positions over time.
+    """Judge a lift from the object's positions over time and whether the hand held it.
 
     Args:
         t: Times [s] (T,).
         object_pos: The object's centre (T, 3) [m].
         rest_height: Its height at rest [m].
         threshold: Rise that counts as up [m].
-        hold_time: Time up without a break that counts as a success [s].
+        hold_time: Time up and held without a break that counts as a success [s].
+        held: Per time, whether the hand held the object (:func:`held_by_hand`); None
+            takes it as held throughout (the judge of the object's height alone).
+        start_penetration: The object's deepest penetration into other geometry at the
+            start [m]; beyond :data:`START_PENETRATION` the trial fails.
 
     Returns:
-        ``success``, ``max_lift`` [m] and ``time_held`` [s], the longest time up.
+        ``success``, ``max_lift`` [m], ``time_held`` [s] (the longest time up and held)
+        and ``failure_reason`` (one of :data:`FAILURE_REASONS`, None on a success).
     """
     t = np.asarray(t, dtype=float)
     lift = np.asarray(object_pos, dtype=float)[:, 2] - rest_height
-    up = lift >= threshold
+    in_hand = (np.ones(t.size, dtype=bool) if held is None
+               else np.asarray(held, dtype=bool).reshape(t.size))
+    lifted = lift >= threshold
+    up = lifted & in_hand
     longest, start = 0.0, None
     for k in range(t.size):
         if up[k] and start is None:
@@ -67,9 +92,42 @@ def judge_lift(t: np.ndarray, object_pos: np.ndarray, rest_height: float,
             end = t[k] if up[k] else t[k - 1]
             longest = max(longest, float(end - start))
             start = None
-    return {"success": bool(longest >= hold_time - 1e-9),
-            "max_lift": float(np.max(lift)) if lift.size else 0.0,
-            "time_held": longest}
+    success = bool(longest >= hold_time - 1e-9)
+    reason = None
+    if start_penetration > START_PENETRATION:
+        success, reason = False, "started_in_collision"
+    elif not success:
+        reason = ("not_lifted" if not lifted.any() else
+                  "thrown" if (lifted & ~in_hand).any() else "dropped")
+    return {"success": success, "max_lift": float(np.max(lift)) if lift.size else 0.0,
+            "time_held": longest, "failure_reason": reason}
+
+
+def held_by_hand(record: Mapping[str, np.ndarray], reach: float) -> np.ndarray:
+    """Per control cycle of a loop's record, whether the hand holds the object: at least
+    two of its geoms touch it (two fingers, or a finger and the palm), or its centre is
+    within ``reach`` [m] of the palm (the hand's span and the object's own radius).
+
+    Example:
+        >>> record = {"hand_geoms": np.array([0, 2, 1, 0]),
+        ...           "palm_distance": np.array([0.5, 0.1, 0.1, 3.0])}
+        >>> held_by_hand(record, reach=0.25).tolist()
+        [False, True, True, False]
+    """
+    return (np.asarray(record["hand_geoms"]) >= 2) | (
+        np.asarray(record["palm_distance"], dtype=float) <= reach)
+
+
+def hand_reach(robot: Any, obj: Any) -> float:
+    """How far from the palm body's origin the hand can hold an object [m]: its farthest
+    fingertip at the initial configuration, plus the object's bounding radius."""
+    points = robot.hand_frame_keypoints()[list(robot.tip_points)]
+    size = np.asarray(obj.size, dtype=float)
+    radius = {"box": float(np.linalg.norm(size[:3])), "sphere": float(size[0]),
+              "cylinder": float(np.hypot(size[0], size[1])),
+              "capsule": float(size[0] + size[1]),
+              "ellipsoid": float(np.max(size[:3]))}.get(obj.shape, float(np.max(size)))
+    return float(np.max(np.linalg.norm(points, axis=1))) + radius
 
 
 def surface_below_hand(trial: TrialModel, robot: Any, margin: float = 0.03) -> float | None:
@@ -180,12 +238,15 @@ class TrialResult:
     #: Where the assist went: ``"qp"`` (the controller's QP), ``"post"`` (on its command),
     #: or None without it.
     assist_mode: str | None = None
+    #: Why it failed (:data:`FAILURE_REASONS`), None on a success.
+    failure_reason: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """The per-trial entry of ``results.json``."""
         return {"controller": self.spec.controller, "object": self.spec.object,
                 "seed": self.spec.seed, "assist": self.spec.assist,
                 "hpe_rate": self.spec.hpe_rate, "success": self.success,
+                "failure_reason": self.failure_reason,
                 "max_lift": self.max_lift, "time_held": self.time_held,
                 "contact_count": self.contact_count,
                 "assist_steps": int(np.count_nonzero(self.record["assist_active"].any(axis=1))),
@@ -259,7 +320,9 @@ def run_grasp_trial(scene: Scene, spec: TrialSpec, plan: GraspPlan | None = None
     settle = t <= (demonstration.phases["hold"][1] if demonstration else 0.1 * t[-1])
     rest = float(np.median(record["object_pos"][settle, 2])) if settle.any() else float(
         trial.obj.position[2])
-    verdict = judge_lift(t, record["object_pos"], rest)
+    verdict = judge_lift(t, record["object_pos"], rest,
+                         held=held_by_hand(record, hand_reach(robot, trial.obj)),
+                         start_penetration=float(record["start_penetration"]))
     if demonstration is not None:
         at = int(np.searchsorted(t, demonstration.phases["lift"][1]))
     else:
@@ -267,7 +330,7 @@ def run_grasp_trial(scene: Scene, spec: TrialSpec, plan: GraspPlan | None = None
     contact_count = int(record["contacts"][min(at, t.size - 1)])
     return TrialResult(spec, verdict["success"], verdict["max_lift"], verdict["time_held"],
                        contact_count, rest, record, stats, trial, demonstration,
-                       list(robot.joint_names), mode)
+                       list(robot.joint_names), mode, verdict["failure_reason"])
 
 
 def trial_arrays(result: TrialResult) -> dict[str, Any]:
@@ -279,7 +342,10 @@ def trial_arrays(result: TrialResult) -> dict[str, Any]:
         "object_quat": record["object_quat"], "object_joint": np.asarray(result.trial.obj.joint),
         "model_xml": np.asarray(result.trial.xml), "keypoints": record["keypoints"],
         "qpos": record["qpos"], "command": record["command"], "contacts": record["contacts"],
-        "assist_active": record["assist_active"],
+        "assist_active": record["assist_active"], "hand_geoms": record["hand_geoms"],
+        "palm_contact": record["palm_contact"], "palm_distance": record["palm_distance"],
+        "start_penetration": np.asarray(float(record["start_penetration"])),
+        "failure_reason": np.asarray(result.failure_reason or ""),
         "controller": np.asarray(result.spec.controller),
         "object": np.asarray(result.spec.object), "seed": np.asarray(result.spec.seed),
         "success": np.asarray(result.success), "max_lift": np.asarray(result.max_lift),
