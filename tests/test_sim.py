@@ -145,37 +145,98 @@ def test_the_runner_counts_cycles_sim_time_and_deadline_misses(table_scene):
     assert record["q"].shape == (30, 30) and record["qpos"].shape == (30, trial.model.nq)
 
 
+class _FakeClock:
+    """A clock for the pacing code (the loop's ``time`` module): ``perf_counter`` moves only
+    by ``work`` per call (the loop's work between two readings of the clock) and by what
+    ``sleep`` sleeps, plus ``late`` seconds of oversleep on the sleeps named in it."""
+
+    def __init__(self, work: float, late: dict[int, float] | None = None):
+        self.now, self.work, self.late = 100.0, work, late or {}
+        self.sleeps: list[float] = []
+        self.wake_ups: list[float] = []
+
+    def perf_counter(self) -> float:
+        self.now += self.work
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        assert seconds > 0
+        self.sleeps.append(seconds)
+        self.now += seconds + self.late.get(len(self.sleeps) - 1, 0.0)
+        self.wake_ups.append(self.now)
+
+
 @pytest.mark.parametrize("spin", [False, True])
 def test_the_paced_loop_keeps_an_absolute_schedule(table_scene, monkeypatch, spin):
     """Paced, cycle k waits for t0 + (k + 1) T_c, not for one period after its last wake-up:
-    one late wake-up is made up by the next cycle (a sleep that oversleeps by 12 ms is
-    taken back by a shorter sleep after it), and with ``spin`` nothing sleeps."""
+    a late wake-up is made up by the next cycle's shorter wait, a cycle that ends after
+    its deadline is a miss and does not wait, and with ``spin`` nothing sleeps. On a fake
+    clock, so that the machine's load does not enter."""
     from qpretarget.sim import loop as loop_module
     from qpretarget.synth import HumanHand, neutral
 
-    sleeps: list[float] = []
-    real_sleep = time.sleep
-
-    def oversleeping(seconds: float) -> None:
-        sleeps.append(seconds)
-        real_sleep(seconds + (0.012 if len(sleeps) == 2 else 0.0))
-
-    monkeypatch.setattr(loop_module.time, "sleep", oversleeping)
+    clock = _FakeClock(work=1e-4, late={1: 0.012, 4: 0.035})
+    monkeypatch.setattr(loop_module, "time", clock)
     trial = table_scene.trial_model("can")
     retargeter = world_frame_retargeter(table_scene.robot_model(), "qp-weighted")
     loop = SimulationLoop(Simulation(trial), retargeter, control_rate=50.0, realtime=True,
                           spin=spin)
-    started = time.perf_counter()
     stats, _ = loop.run(np.array([0.0]), HumanHand().keypoints(neutral())[None],
                         duration=0.2, record=False)
-    wall = time.perf_counter() - started
+    assert stats.cycles == 10
+    # The loop reads the clock four times a cycle before it waits: start, begin, middle,
+    # end and the slack (each 0.1 ms of "work" here); the schedule's origin is the first.
+    started = 100.0 + 1e-4
+    period = 0.02
     if spin:
-        assert sleeps == []
-    else:
-        # The cycle after the oversleep sleeps about 12 ms less than the others (a
-        # schedule from each wake-up would sleep as long as ever).
-        assert len(sleeps) >= 6 and sleeps[2] < float(np.median(sleeps[3:])) - 0.006
-    assert wall >= 0.2 and stats.cycles == 10
+        assert clock.sleeps == []
+        # Each cycle spins to its own deadline: the wall time is the ten periods, to the
+        # clock's resolution (one 0.1 ms tick per reading), and no cycle misses.
+        assert stats.deadline_misses == 0
+        assert stats.wall_time == pytest.approx(10 * period, abs=3e-4)
+        return
+    # Cycle 5 ends 15 ms after its deadline (sleep 4 overslept 35 ms): a miss, which does
+    # not wait. Every other cycle's sleep ends at started + (k + 1) T_c, plus its own
+    # oversleep: a schedule from each wake-up would carry the 12 and 35 ms into every
+    # later wake-up.
+    deadlines = started + period * np.arange(1, 11)
+    slept = [0, 1, 2, 3, 4, 6, 7, 8, 9]
+    np.testing.assert_allclose(clock.wake_ups, deadlines[slept]
+                               + [0, 0.012, 0, 0, 0.035, 0, 0, 0, 0], atol=1e-9)
+    assert stats.deadline_misses == 1
+    # The cycle after the 12 ms oversleep waits 12 ms less than a regular one.
+    regular = float(np.median(clock.sleeps))
+    assert clock.sleeps[2] == pytest.approx(regular - 0.012, abs=1e-9)
+
+
+def test_the_loop_steps_the_controller_by_the_control_period(table_scene):
+    """The controller steps by the control period (10 ms), not by the physics time step
+    (2 ms): the commands equal those of the same retargeter stepped by hand with dt 10 ms.
+    clik-prioritized's step scales with dt (qp-weighted's does not: its velocity is the
+    error over dt), so this tells the two apart."""
+    from qpretarget.synth import HumanHand, fist, neutral
+
+    robot = table_scene.robot_model()
+    hand = HumanHand()
+    frames = np.stack([hand.keypoints(neutral()), hand.keypoints(fist()),
+                       hand.keypoints(fist())])
+    hpe_t = np.array([0.0, 0.04, 0.08])
+    loop = SimulationLoop(Simulation(table_scene.trial_model("can"), timestep=0.002),
+                          world_frame_retargeter(robot, "clik-prioritized"), 100.0)
+    assert loop.substeps == 5
+    _, record = loop.run(hpe_t, frames, duration=0.12)
+    by_hand = world_frame_retargeter(robot, "clik-prioritized")
+    commands = []
+    delivered = 0
+    for k in range(12):
+        # The readings due by cycle k's start (k * 10 ms), then one step of 10 ms.
+        while delivered < len(hpe_t) and hpe_t[delivered] <= k * 0.01 + 1e-9:
+            by_hand.update(frames[delivered], float(hpe_t[delivered]))
+            delivered += 1
+        commands.append(by_hand.step(0.01).copy())
+    np.testing.assert_array_equal(record["command"], np.array(commands))
+    # The steps are not vanishingly small: a dt of 2 ms would give other commands.
+    assert np.max(np.abs(record["command"][-1] - robot.initial_q())) > 0.05
 
 
 def test_loop_stats_report_percentiles_in_microseconds():
@@ -214,6 +275,20 @@ def test_success_is_judged_from_the_physics_state_of_a_scripted_lift(table_scene
     assert not short["success"]
     low = judge_lift(np.array(times), np.array(positions) - [0, 0, 0.0101], rest)
     assert not low["success"] and low["time_held"] == 0.0
+
+
+def test_a_lift_must_be_held_two_seconds_by_default():
+    """The success rule's default hold time is the issue's 2 s: held 1.9 s is not a success,
+    held 2.0 s is (a hold time halved would pass both)."""
+    t = np.arange(0.0, 6.0, 0.01)
+
+    def held(seconds: float) -> dict:
+        z = np.where((t >= 1.0 - 1e-9) & (t <= 1.0 + seconds + 1e-9), 0.36, 0.30)
+        return judge_lift(t, np.column_stack([0 * t, 0 * t, z]), rest_height=0.30)
+
+    assert held(2.0)["success"] and held(2.0)["time_held"] == pytest.approx(2.0)
+    assert not held(1.9)["success"] and held(1.9)["time_held"] == pytest.approx(1.9)
+    assert not held(1.0)["success"]
 
 
 # --- trial files -------------------------------------------------------------------------------
