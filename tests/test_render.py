@@ -200,6 +200,39 @@ def test_result_keypoints_keep_the_human_size_in_the_robot_pose(result_file):
     assert playback.human_at(0) is not None or playback.human_index[0] < 0
 
 
+def test_each_state_is_drawn_with_the_reading_in_force_at_its_time(result_file):
+    """State k shows the last HPE reading taken at or before its time t[k] (the one the
+    Retargeter had been given when it computed the state), found here by a plain search
+    over the stored times, not through the playback's own index."""
+    from qpretarget.apps.render import Playback
+    from qpretarget.results import RetargetResult
+
+    playback, result = Playback.from_result(result_file), RetargetResult.load(result_file)
+    hpe_t, t = np.asarray(result.hpe_t), np.asarray(result.t)
+
+    def distances(points):
+        return np.linalg.norm(points[:, None] - points[None], axis=2)
+
+    checked = 0
+    for k in range(0, len(t), 7):
+        due = [j for j in range(len(hpe_t)) if hpe_t[j] <= t[k] + 1e-9]
+        human = playback.human_at(k)
+        if not due:
+            assert human is None
+            continue
+        expected = due[-1]
+        # The reading drawn is the expected one moved rigidly (its distances kept), and
+        # not its neighbour (the fingers close, and the noise differs per reading).
+        np.testing.assert_allclose(distances(human), distances(result.keypoints[expected]),
+                                   atol=1e-9)
+        for other in (expected - 1, expected + 1):
+            if 0 <= other < len(hpe_t):
+                assert np.abs(distances(human) - distances(result.keypoints[other])).max() \
+                    > 1e-4
+        checked += 1
+    assert checked > 15 and len(hpe_t) > 20
+
+
 @needs_gl
 def test_the_overlay_writes_the_title_and_time(tmp_path, result_file):
     from qpretarget.apps.render import render_result
