@@ -17,11 +17,13 @@ from qpretarget.apps.evaluation import (
     ONE_EURO_REST_FRACTION,
     TIPS,
     EvalConfig,
+    _synthetic_runs,
     check_results,
     evaluate_goals,
     format_table_one,
     one_euro_params,
     reference_points,
+    run_errors,
     startup_steps,
     step_metrics,
 )
@@ -98,6 +100,34 @@ def test_reference_points_interpolate_the_unfiltered_scaled_stream():
     middle = preprocessor.hand_points(0.5 * (frames[0] + frames[1]))
     np.testing.assert_allclose(points[1], middle, atol=1e-12)
     np.testing.assert_allclose(points[3], preprocessor.hand_points(frames[1]), atol=1e-12)
+
+
+def test_run_errors_are_against_the_reference_and_the_target_errors_against_the_targets():
+    """The paper's errors are the distances to the unfiltered reference; the ``target_``
+    ones to the filtered targets the controller was given (``desired``)."""
+    t = np.arange(5) * 0.1
+    points = np.tile(HumanHand().keypoints(neutral()), (5, 1, 1))
+    result = _result(t, points)  # the robot exactly on its targets
+    reference = points + [0.0, 0.002, 0.0]  # 2 mm off every point
+    errors = run_errors(result, reference)
+    assert errors["all_joints_mm"] == pytest.approx(2.0)
+    assert errors["fingertips_mm"] == pytest.approx(2.0)
+    assert errors["dips_mm"] == pytest.approx(2.0)
+    assert errors["target_all_joints_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert errors["target_fingertips_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert run_errors(result, None)["all_joints_mm"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_synthetic_runs_measure_against_the_true_motion_not_the_filtered_targets():
+    """Table I's errors (a heavy filter, alpha 0.1, at 5 Hz) include the filter's lag
+    behind the true motion: against the filtered targets the same run is far closer."""
+    robot = load_model("shadow_ur10")
+    config = EvalConfig(duration=2.0, seeds=1)
+    [run] = _synthetic_runs(robot, config, "slow", 5.0, 0.1, "clik-prioritized")
+    # Measured: 41.4 mm against the truth, 7.6 mm against the targets (2 s, so the
+    # start-up from the home pose weighs in both).
+    assert run["all_joints_mm"] > 3.0 * run["target_all_joints_mm"]
+    assert run["all_joints_mm"] - run["target_all_joints_mm"] > 20.0
 
 
 def test_a_retargeter_runs_with_the_one_euro_filter_and_checks_its_arguments():
