@@ -14,11 +14,15 @@ from qpretarget.scaling import FingerScaler
 
 
 def robot_hand() -> np.ndarray:
-    """A straight, Shadow-sized hand in its hand frame (z along the fingers) [m]."""
+    """A straight, Shadow-sized hand in its hand frame (z along the fingers) [m].
+
+    Every finger has links of its own lengths (the Shadow Hand's four fingers have the
+    same ones): a scaler that gave one finger another's lengths would pass on equal ones.
+    """
     points = np.zeros((21, 3))
     lengths = {"thumb": (0.038, 0.032, 0.0275), "index": (0.045, 0.025, 0.026),
-               "middle": (0.045, 0.025, 0.026), "ring": (0.045, 0.025, 0.026),
-               "little": (0.045, 0.025, 0.026)}
+               "middle": (0.049, 0.028, 0.027), "ring": (0.046, 0.026, 0.0245),
+               "little": (0.039, 0.021, 0.022)}
     bases = {"thumb": [0.034, -0.009, 0.029], "index": [0.033, 0.0, 0.095],
              "middle": [0.011, 0.0, 0.099], "ring": [-0.011, 0.0, 0.095],
              "little": [-0.033, 0.0, 0.08607]}
