@@ -79,7 +79,11 @@ def test_listing_commands(capsys):
     assert main(["models"]) == 0
     assert "shadow_ur10" in capsys.readouterr().out
     assert main(["controllers"]) == 0
-    assert "clik-prioritized" in capsys.readouterr().out
+    listing = capsys.readouterr().out
+    assert "clik-prioritized" in listing
+    # Plain text for a terminal: no reStructuredText of the docstrings.
+    assert "Plain mink.solve_ik on the same tasks" in listing
+    assert "``" not in listing and ":class:" not in listing and "`" not in listing
 
 
 def test_module_entry_point_runs():

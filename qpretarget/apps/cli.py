@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -885,8 +886,22 @@ def _controllers(args: argparse.Namespace) -> int:
 
     for name, cls in sorted(CONTROLLERS.items()):
         doc = (cls.__doc__ or "").strip().splitlines()
-        print(f"{name:18s} {doc[0] if doc else ''}")
+        print(f"{name:18s} {_plain_text(doc[0]) if doc else ''}")
     return 0
+
+
+def _plain_text(rst: str) -> str:
+    """A docstring line for a terminal: the reStructuredText markup of literals and roles
+    dropped (``mink.solve_ik`` and :class:`~qpretarget.config.QPConfig` read as
+    mink.solve_ik and QPConfig).
+
+    Example:
+        >>> _plain_text("Plain ``mink.solve_ik``, see :class:`~qpretarget.config.QPConfig`.")
+        'Plain mink.solve_ik, see QPConfig.'
+    """
+    text = re.sub(r":[a-z]+:`~[\w.]*?\.?(\w+)`", r"\1", rst)
+    text = re.sub(r":[a-z]+:`([^`]+)`", r"\1", text)
+    return text.replace("``", "")
 
 
 def _sim_grasp(args: argparse.Namespace) -> int:
