@@ -233,6 +233,7 @@ def test_quick_config_keeps_every_table():
     assert quick.trajectories == full.trajectories and quick.seeds == 1
 
 
+@pytest.mark.long
 def test_eval_paper_quick_writes_a_consistent_report(tmp_path, capsys):
     """The CI run of ``qpretarget eval paper --quick`` (real tables when ../shared is there)."""
     out = tmp_path / "eval"
