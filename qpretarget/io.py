@@ -348,6 +348,12 @@ def _read_npz(path: Path, fps: float | None,
             f"{path} cannot be read as an .npz archive ({exc}). Save it with numpy.savez, "
             "without object arrays."
         ) from exc
+    if {"robot_points", "settings", "hpe_t"} <= set(keys):
+        raise InvalidInputFile(
+            f"{path} is a results file (of `qpretarget retarget -o` or the demo), not an "
+            "input: pass the keypoint file it was made from (the demo writes its stream as "
+            "input.npz beside results.npz); the readings it holds are its 'keypoints' at "
+            "its 'hpe_t' (qpretarget.results.RetargetResult.load).")
     if "keypoints" in arrays:
         keypoints = _with_source(check_sequence, path, arrays["keypoints"])
         rate = _resolve_fps(arrays.get("fps"), fps, path)

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from conftest import out_q, out_settings
 
+from qpretarget import Retargeter
 from qpretarget.apps.cli import main
-from qpretarget.io import KeypointSequence, write_keypoints
-from qpretarget.results import REQUIRED_KEYS
+from qpretarget.io import KeypointSequence, read_keypoints, write_keypoints
+from qpretarget.results import REQUIRED_KEYS, RetargetResult
 from qpretarget.synth import sample_hpe, slow_trajectory
 
 
@@ -21,11 +22,34 @@ def test_demo_writes_results_plot_and_summary(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "demo"), "--duration", "2"]) == 0
     printed = capsys.readouterr().out
     assert "fingertips" in printed and "step time" in printed
-    for name in ("results.npz", "finger_errors.png", "summary.json"):
+    for name in ("results.npz", "finger_errors.png", "summary.json", "input.npz"):
         assert (tmp_path / "demo" / name).stat().st_size > 0
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert summary["joint_limit_violations"] == 0
     assert np.isfinite(summary["all_joints_mm"])
+    # The stream it retargeted, as an input file: 2 s at 30 Hz, the readings of the run.
+    stream = read_keypoints(tmp_path / "demo" / "input.npz")
+    result = RetargetResult.load(tmp_path / "demo" / "results.npz")
+    assert stream.keypoints.shape == (61, 21, 3)
+    np.testing.assert_array_equal(stream.keypoints, result.keypoints)
+    np.testing.assert_array_equal(stream.t, result.hpe_t)
+    # What it printed is what it wrote: the video's frames and length, its wall time.
+    video = re.search(r"\((\d+) frames at 15 fps, a (\d+\.\d) s video, rendered in "
+                      r"\d+\.\d s of wall time;", printed)
+    if "no video of the robot" not in printed:
+        assert video and int(video.group(1)) / 15.0 == pytest.approx(float(video.group(2)),
+                                                                      abs=0.05), printed
+    assert re.search(r"^demo done in \d+\.\d s of wall time$", printed, flags=re.M)
+
+
+def test_a_results_file_given_as_input_is_refused_saying_what_it_is(tmp_path, capsys):
+    hpe_t, frames = sample_hpe(slow_trajectory(duration=0.5), rate=30.0)
+    results = Retargeter("shadow_hand").run(hpe_t, frames).save(tmp_path / "out.npz")
+    code = main(["retarget", str(results), "-o", str(tmp_path / "again.npz"), "--quiet"])
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and len(error.splitlines()) == 1, error
+    assert "is a results file" in error and "input.npz" in error
+    assert "lengths" not in error
 
 
 @pytest.mark.parametrize("controller", ["clik-single", "clik-augmented", "clik-prioritized"])

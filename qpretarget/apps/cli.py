@@ -405,15 +405,20 @@ def format_comparison(summaries) -> str:
 
 def _demo(args: argparse.Namespace) -> int:
     from ..config import CLIKConfig
+    from ..io import KeypointSequence, write_keypoints
     from ..metrics import format_summary
     from ..synth import sample_hpe, slow_trajectory
     from .plots import plot_finger_errors
 
+    started = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     trajectory = slow_trajectory(duration=args.duration, wrist_motion=True, seed=args.seed)
     rate = args.hpe_rate or 30.0
     hpe_t, frames = sample_hpe(trajectory, rate=rate, noise_std=args.noise, seed=args.seed)
+    # The stream retargeted, as an input file: `qpretarget retarget` and the README's
+    # example read it.
+    input_path = write_keypoints(out / "input.npz", KeypointSequence(hpe_t, frames))
     args.hpe_rate = None  # the stream is sampled at that rate already
     preset = args.preset is not None
     # --preset sets the baseline: the run itself only when that is a CLIK run.
@@ -455,8 +460,10 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"  wall time {wall:.1f} s ({config.controller}), {other_wall:.1f} s "
           f"({other.controller})")
     print(f"wrote {results_path}, {plot_path} and {out / 'summary.json'} (of "
-          f"{config.controller})")
+          f"{config.controller}), and the input stream {input_path} (`qpretarget retarget "
+          f"{input_path} -o OUT.npz` retargets it again)")
     print(_demo_video(result, out))
+    print(f"demo done in {time.perf_counter() - started:.1f} s of wall time")
     return 0
 
 
@@ -822,8 +829,10 @@ def _demo_video(result, out: Path) -> str:
     except RenderingUnavailable as error:
         return f"no video of the robot: {error}"
     return (f"wrote {report.video}: the robot, and the human hand beside it, at {speed:g}x "
-            f"speed ({report.frames} frames, {report.wall_s:.1f} s; `qpretarget view "
-            f"{out / 'results.npz'}` replays it in MuJoCo's viewer)")
+            f"speed ({report.frames} frames at {DEMO_VIDEO_FPS:g} fps, a "
+            f"{report.frames / DEMO_VIDEO_FPS:.1f} s video, rendered in {report.wall_s:.1f} s "
+            f"of wall time; `qpretarget view {out / 'results.npz'}` replays the run in "
+            "MuJoCo's viewer)")
 
 
 def _render(args: argparse.Namespace) -> int:
