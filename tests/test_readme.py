@@ -31,7 +31,9 @@ def test_readme_python_example_runs_and_prints_the_fingertip_error(tmp_path, mon
     assert len(example.strip().splitlines()) <= 10
     hpe_t, frames = sample_hpe(slow_trajectory(duration=1.0), rate=30.0)
     monkeypatch.chdir(tmp_path)
-    write_keypoints("hand_landmarks.npz", KeypointSequence(hpe_t, frames))
+    # The file the demo writes (tests/test_cli.py checks that it does), here shorter.
+    (tmp_path / "qpretarget-demo").mkdir()
+    write_keypoints("qpretarget-demo/input.npz", KeypointSequence(hpe_t, frames))
     namespace: dict = {}
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
@@ -80,8 +82,15 @@ def test_readme_mink_user_example_runs_and_matches_mink():
                               [namespace["tip"], namespace["posture"]], 0.01, "daqp")
     velocity = namespace["velocity"]
     assert np.abs(velocity - reference).max() <= 1e-9 * np.abs(reference).max()
-    difference = float(printed.getvalue())
-    assert difference == float(f"{np.abs(velocity - namespace['levels']).max():.1e}")
+    match = re.fullmatch(r"mink.solve_ik's velocity to (\S+) rad/s; with strict levels a "
+                         r"joint moves (\d+\.\d) rad/s otherwise\n", printed.getvalue())
+    assert match, printed.getvalue()
+    assert float(match.group(1)) <= 1e-9 * np.abs(reference).max()
+    difference = float(match.group(2))
+    assert difference == float(f"{np.abs(velocity - namespace['levels']).max():.1f}")
+    # The figure the README quotes beside the example is the one it prints.
+    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    assert f"a joint moves {difference:.1f} rad/s" in readme.replace("\n", " ")
     assert difference > 0.0
 
 
