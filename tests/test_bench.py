@@ -78,3 +78,25 @@ def test_bench_step_leaves_the_warnings_filters_as_it_found_them():
         with pytest.raises(ModelNotFound):
             bench_step(["no_such_model"], solvers=["daqp"], steps=5, warmup=1)
         assert warnings.filters == before
+
+
+def test_an_iterative_solvers_rows_compare_with_mink_on_an_exact_solver():
+    """OSQP's solve_ik row: mink.solve_ik runs OSQP at qpsolvers' default tolerance (1e-3),
+    whose answer is far from the minimiser, so "same as mink" is measured against mink
+    with DAQP (as the qp-weighted row is) and says so; and relative to the run's largest
+    velocity, not to a step's own, which is about zero at the first step (targets met):
+    that gave "same as mink: 7.0e+01" for answers 1e-12 apart."""
+    from qpretarget.apps.bench import bench_solve_api, format_rows, target_stream
+
+    robot = load_model("shadow_hand")
+    stream = target_stream(robot, smooth_joint_trajectory(robot, 60, 0.01), palm=False)
+    row = bench_solve_api(robot, "shadow_hand", stream, "osqp", steps=50, warmup=10,
+                          dt=0.01, block=30)
+    assert row["same_solution_solver"] == "daqp"
+    # Measured: 1e-10 (OSQP to 1e-10 with polishing, against DAQP's minimiser).
+    assert row["same_solution_rel"] < 1e-6
+    assert "same as mink: " in format_rows([row]) and "(mink with daqp)" in format_rows([row])
+    exact = bench_solve_api(robot, "shadow_hand", stream, "daqp", steps=50, warmup=10,
+                            dt=0.01, block=30)
+    assert exact["same_solution_solver"] == "daqp" and exact["same_solution_rel"] < 1e-9
+    assert "(mink with" not in format_rows([exact])

@@ -198,7 +198,8 @@ def bench_step(models: Sequence[str], solvers: Sequence[str] | None = None,
     solver does not say), ``tip_error_mm`` / ``points_error_mm`` (mean over the measured
     steps, fingertips / all ten points), ``violations`` (joint entries outside the limits),
     ``failed_solves``, ``projected_solves``, ``same_solution_rel`` (qp-weighted only:
-    largest |Δq − Δq_mink| / |Δq_mink| over checked steps), ``kept_active_set``
+    largest |Δq − Δq_mink| / |Δq_mink| over checked steps; ``same_solution_solver``: the
+    solver mink was given for it, :func:`reference_solver`), ``kept_active_set``
     (qp-weighted only: the share of measured steps DAQP's box path answered on the kept
     active set, :mod:`qpretarget.solvers.active_set`), ``versus_weighted``
     (qp-hierarchy only: its median over qp-weighted's), ``cpu``, ``versions``.
@@ -292,6 +293,7 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
                 }
                 if name == "qp-weighted":
                     row["same_solution_rel"] = worst_difference
+                    row["same_solution_solver"] = reference_solver(solver)
                     row["kept_active_set"] = kept_steps / steps
                 if name == "qp-hierarchy":
                     row["versus_weighted"] = median / weighted_median
@@ -306,6 +308,22 @@ def _bench_step(models: Sequence[str], solvers: Sequence[str] | None,
 #: the QP's minimiser to rounding, so mink's QP solved by one of them is the reference for
 #: the iterative solvers too (a live view of the registry).
 EXACT_SOLVERS = SolverNames(exact=True)
+
+
+def reference_solver(solver: str) -> str:
+    """The solver ``mink.solve_ik`` is given for the "same as mink" comparisons: ``solver``
+    itself when it is exact, else an exact solver that qpsolvers has (mink solves through
+    qpsolvers, which runs OSQP and ProxQP at their default tolerances, far coarser than
+    ours: the comparison would measure mink's error).
+
+    Example:
+        >>> reference_solver("osqp"), reference_solver("quadprog")
+        ('daqp', 'quadprog')
+    """
+    import qpsolvers
+
+    exact = [name for name in EXACT_SOLVERS if name in qpsolvers.available_solvers]
+    return solver if solver in exact or not exact else exact[0]
 
 
 def _solution_difference(controller: QPController, q: np.ndarray, targets: Targets,
@@ -324,13 +342,9 @@ def _solution_difference(controller: QPController, q: np.ndarray, targets: Targe
     solver = controller.solver_for(targets.has_palm_pose)
     result = solver.compute_step(dt)
     ours = result.x if result.found else np.full(controller.robot.model.nv, np.nan)
-    import qpsolvers
-
-    # mink solves through qpsolvers: the reference is an exact solver qpsolvers knows.
-    exact = [name for name in EXACT_SOLVERS if name in qpsolvers.available_solvers]
     # The settings, read from the config (their attributes are made at run time).
     config = controller.config
-    name = config.solver if config.solver in exact or not exact else exact[0]
+    name = reference_solver(config.solver)
     tasks, limits, constraints = controller.mink_problem(targets)
     reference = mink.solve_ik(controller.configuration, tasks, dt, name,
                               damping=config.damping, limits=limits,
@@ -377,8 +391,13 @@ def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets
 
     Both solve the same problem at the same configuration at every step (the targets of
     ``stream`` in the world, the configuration moved by our velocity), in blocks of
-    ``block`` steps taken in turn; ``same_solution_rel`` is the largest
-    |v − v_mink| / |v_mink| over the steps.
+    ``block`` steps taken in turn. ``same_solution_rel`` is the largest |v − v_mink| over
+    the steps over the largest |v_mink| of the run (a step's own |v_mink| would divide
+    by about zero where the targets are met, as at the first step). As for the
+    qp-weighted row, ``v_mink`` is ``mink.solve_ik`` with ``solver`` when that is an
+    exact solver, else (untimed) with an exact one that qpsolvers has, named in
+    ``same_solution_solver``: qpsolvers runs OSQP at its default tolerance (1e-3), so
+    mink's OSQP answer differs from the minimiser by far more than ours does.
     """
     import mink
 
@@ -386,7 +405,8 @@ def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets
     palm, tips = tasks[0], tasks[1:6]
     nv = robot.model.nv
     times = {"ours": np.full(steps, np.nan), "mink": np.full(steps, np.nan)}
-    worst = 0.0
+    exact_solver = reference_solver(solver)
+    largest_difference, largest_velocity = 0.0, 0.0
     q = robot.initial_q()
     calls = {"ours": solve_ik, "mink": mink.solve_ik}
     for start in range(0, warmup + steps, block):
@@ -427,9 +447,12 @@ def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets
                     q = np.clip(q + velocity * dt, robot.lower, robot.upper)
                 else:
                     ours = velocities["v"][k - start]
-                    scale = float(np.abs(velocity).max())
-                    if scale > 0:
-                        worst = max(worst, float(np.abs(ours - velocity).max()) / scale)
+                    if exact_solver != solver:
+                        velocity = function(configuration, tasks, dt, exact_solver,
+                                            damping=3e-6, limits=limits)
+                    largest_velocity = max(largest_velocity, float(np.abs(velocity).max()))
+                    largest_difference = max(largest_difference,
+                                             float(np.abs(ours - velocity).max()))
     median, p90, p99 = _percentiles(times["ours"])
     mink_median, _, mink_p99 = _percentiles(times["mink"])
     return {"model": model_name, "controller": SOLVE_API_ROW, "solver": solver,
@@ -438,7 +461,10 @@ def bench_solve_api(robot: RobotModel, model_name: str, stream: Sequence[Targets
             "ratio": median / mink_median, "p99_ratio": p99 / mink_p99, "iterations": 0.0,
             "tip_error_mm": float("nan"), "points_error_mm": float("nan"), "violations": 0,
             "failed_solves": 0, "projected_solves": 0, "steps": steps,
-            "same_solution_rel": worst, "cpu": cpu_name(), "versions": versions()}
+            "same_solution_rel": (largest_difference / largest_velocity
+                                  if largest_velocity > 0 else 0.0),
+            "same_solution_solver": exact_solver,
+            "cpu": cpu_name(), "versions": versions()}
 
 
 def format_rows(rows: list[dict[str, Any]]) -> str:
@@ -450,7 +476,9 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         notes = []
         if "same_solution_rel" in row:
-            notes.append(f"same as mink: {row['same_solution_rel']:.1e}")
+            against = row.get("same_solution_solver", row["solver"])
+            notes.append(f"same as mink: {row['same_solution_rel']:.1e}"
+                         + (f" (mink with {against})" if against != row["solver"] else ""))
         if row.get("kept_active_set"):
             notes.append(f"{100 * row['kept_active_set']:.0f} % on the kept active set")
         if "versus_weighted" in row:
