@@ -755,6 +755,33 @@ def test_hierarchy_result_sums_its_levels(load_robot) -> None:
     assert result.box_excess == 0.0 and 0.0 <= result.primal_residual <= 1e-9
 
 
+def test_a_failed_lower_level_is_named_with_its_status_in_the_warning(load_robot) -> None:
+    """A level that fails while the one below it solves: the result's status is the last
+    level's ("...solved..."), its failed_status the failed level's, and the controller's
+    warning quotes that one (it said "osqp failed (solved)")."""
+    import warnings
+
+    from qpretarget.control.base import ControllerStats
+    from qpretarget.control.safety import step_from
+    from qpretarget.exceptions import SolverFailureWarning
+    from qpretarget.solvers import QPResult
+
+    solver = _daqp_levels(load_robot)
+    backend = solver.backends[1]
+    backend.solve = lambda *problem: QPResult(None, False, 4, 1e-6, "exitflag -1")
+    result = solver.compute_step(DT)
+    assert result.found and result.failed_levels == 1 and result.basis_retries == 1
+    assert result.failed_status == "level 2: exitflag -1"
+    assert result.status != result.failed_status  # the last level's, which solved
+    lower, upper = solver._box.compute(DT)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        step_from(result, lower, upper, ControllerStats(), "daqp")
+    [warning] = [w for w in caught if w.category is SolverFailureWarning]
+    assert "daqp failed (level 2: exitflag -1); a level that failed keeps" in str(
+        warning.message)
+
+
 def test_hierarchy_solves_a_level_daqp_refuses_again_on_a_basis(load_robot) -> None:
     """DAQP takes the kept rows as they are (dependent ones included); when it calls a
     lower level infeasible, the level is solved again on an orthonormal basis of the same

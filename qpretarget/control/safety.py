@@ -98,8 +98,10 @@ def step_from(result: Any, lower: np.ndarray, upper: np.ndarray, stats: Controll
     failed_levels = getattr(result, "failed_levels", 0)
     if failed_levels:
         stats.failed_solves += failed_levels
-        _warn(solver, result.status, "a level that failed keeps the solution of the level "
-              "above it")
+        # The failed level's status: the result's own is the last level's, which may
+        # have solved ("osqp failed (solved)" said nothing).
+        _warn(solver, getattr(result, "failed_status", "") or result.status,
+              "a level that failed keeps the solution of the level above it")
     stats.basis_retries += getattr(result, "basis_retries", 0)
     residual = result.primal_residual
     projected = getattr(result, "projected", False)

@@ -139,6 +139,9 @@ class HierarchyResult:
         basis_retries: Levels solved again on an orthonormal basis of the kept rows.
         iterations / solve_time: Summed over the levels.
         status: The last level's solver status.
+        failed_status: The first failed level's number (1 is the top) and its solver's
+            status, ``"level 2: primal infeasible"``; empty when no level failed. (The
+            last level's ``status`` may read "solved" after a level above it failed.)
         primal_residual: Largest box violation of ``x`` before clipping.
         projected: Whether any level's answer was clipped into the box by more than
             rounding (1e-9).
@@ -154,6 +157,7 @@ class HierarchyResult:
     iterations: int = 0
     solve_time: float = 0.0
     status: str = ""
+    failed_status: str = ""
     primal_residual: float = float("nan")
     projected: bool = False
     box_excess: float = 0.0
@@ -328,6 +332,8 @@ class HierarchicalIKSolver(RebuiltWhenCopied):
                     self.last_result = result
                     return result
                 result.failed_levels += 1
+                if not result.failed_status:
+                    result.failed_status = f"level {level + 1}: {result.status}"
             else:
                 if level == 0:
                     result.primal_residual = max(excess, 0.0)
