@@ -194,6 +194,20 @@ def test_missing_peers_are_noted_with_the_install_command(monkeypatch):
                for note in report.notes)
 
 
+def test_the_peers_install_hint_names_the_checkouts_extra():
+    """qpretarget is installed from a checkout (the README's set-up), not from an index:
+    the hint installs the checkout's `peers` extra, which pyproject.toml declares."""
+    tomllib = pytest.importorskip("tomllib", reason="tomllib is in the standard library "
+                                  "from 3.11")
+    from pathlib import Path
+
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    extras = tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"][
+        "optional-dependencies"]
+    assert 'pip install ".[peers]"' in bs.PEERS_INSTALL and "peers" in extras
+    assert "qpretarget[" not in bs.PEERS_INSTALL
+
+
 def test_peers_need_the_menagerie_hand():
     report = bs.bench_stream(bs.synthetic_stream(frames=4), controllers=["mink-ik"],
                              solvers=["daqp"], iterations=1)

@@ -114,8 +114,9 @@ SYNTHETIC_DURATION = 20.0
 SYNTHETIC_NOISE = 0.001
 #: The row's solver for controllers that solve no QP.
 NO_SOLVER = "-"
-#: How to install the peers.
-PEERS_INSTALL = 'pip install "qpretarget[peers]"'
+#: How to install the peers: qpretarget is installed from a checkout (it is not on PyPI),
+#: so the extra is the checkout's.
+PEERS_INSTALL = 'pip install ".[peers]" from the checkout of qpretarget'
 FINGER_POINTS = list(FINGER_POINT_INDICES)
 
 

@@ -74,7 +74,7 @@ from ...metrics import joint_limit_violations, joint_smoothness
 from ...models import KeypointMap, RobotModel, load_model
 from ...urdf import FLOATING_BASE_JOINTS
 from ..bench import block_schedule, cpu_name, markdown_table, versions
-from ..bench_stream import _jsonable, preset_steps, shifted_geometric_mean
+from ..bench_stream import PEERS_INSTALL, _jsonable, preset_steps, shifted_geometric_mean
 from ..shared import LANDMARKS, find_shared
 from .dex_retargeting import PEER_PACKAGES, PIP_COMMAND, dex_retargeting_available
 
@@ -771,7 +771,7 @@ def compare_hand(stream: HandStream, controllers: Sequence[str] | None = None,
         if reason is None:
             runners.append(_Dex(stream, peer_start))
         else:
-            notes.append(f"peer skipped: {reason} (or `pip install \"qpretarget[peers]\"`)")
+            notes.append(f"peer skipped: {reason} (or `{PEERS_INSTALL}`)")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # failed solves are counted, not printed
         for index, frames in block_schedule(list(range(len(runners))), len(stream),
