@@ -700,6 +700,10 @@ LIMIT_RUNS = [(solver, "ours") for solver in INSTALLED] + (
     [("osqp", "osqp library defaults")] if "osqp" in INSTALLED else [])
 
 
+# A seeded sweep of 10,000 solves per solver (5-19 s each here): in CI's `long` stage, not
+# the default run; every controller and solver also meets fuzzed readings there and in
+# `qpretarget bench robust --quick --check` (limit violations fail it).
+@pytest.mark.long
 @pytest.mark.parametrize("solver, defaults", LIMIT_RUNS)
 def test_no_limit_violation_over_10000_random_targets(solver: str, defaults: str,
                                                       load_robot) -> None:

@@ -554,6 +554,9 @@ def solve_levels(configuration: mink.Configuration, levels: list, solver: str):
     return built.compute_step(DT)
 
 
+# A seeded sweep (4-19 s a solver and setting here): in CI's `long` stage, not the default
+# run, which keeps tests/test_qp.py's sweep of the same property through the controller.
+@pytest.mark.long
 @pytest.mark.parametrize("setting", sorted(SWEEP))
 @pytest.mark.parametrize("solver", INSTALLED)
 def test_lower_levels_never_change_the_level_1_residual(solver: str, setting: str,
