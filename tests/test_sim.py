@@ -291,6 +291,19 @@ def test_a_lift_must_be_held_two_seconds_by_default():
     assert not held(1.0)["success"]
 
 
+def test_the_success_rule_at_its_edges():
+    """A rise of exactly the threshold counts as up; a lift still up at the last sample is
+    held until then; an empty record lifted nothing."""
+    t = np.arange(0.0, 3.01, 0.01)
+    z = np.where(t >= 0.5, 0.05, 0.0)  # exactly 5 cm above a rest height of 0
+    at_threshold = judge_lift(t, np.column_stack([0 * t, 0 * t, z]), rest_height=0.0)
+    assert at_threshold["success"] and at_threshold["max_lift"] == 0.05
+    # Up from 0.5 s to the end of the record (3.0 s).
+    assert at_threshold["time_held"] == pytest.approx(2.5)
+    empty = judge_lift(np.zeros(0), np.zeros((0, 3)), rest_height=0.3)
+    assert empty == {"success": False, "max_lift": 0.0, "time_held": 0.0}
+
+
 # --- trial files -------------------------------------------------------------------------------
 
 _SHORT = GraspPlan(hold=0.1, reach=0.3, approach=0.2, close=0.2, settle=0.1, lift_time=0.2,
