@@ -183,7 +183,11 @@ def test_the_paced_loop_keeps_an_absolute_schedule(table_scene, monkeypatch, spi
                           spin=spin)
     stats, _ = loop.run(np.array([0.0]), HumanHand().keypoints(neutral())[None],
                         duration=0.2, record=False)
-    assert stats.cycles == 10
+    assert stats.cycles == 10 and stats.physics_rate == pytest.approx(500.0)
+    # The clock is read at each cycle's begin, middle (after the controller) and end
+    # (after the physics): one tick of "work" apart.
+    np.testing.assert_allclose(stats.controller_time, 1e-4, rtol=1e-6)
+    np.testing.assert_allclose(stats.cycle_time, 2e-4, rtol=1e-6)
     # The loop reads the clock four times a cycle before it waits: start, begin, middle,
     # end and the slack (each 0.1 ms of "work" here); the schedule's origin is the first.
     started = 100.0 + 1e-4
@@ -220,11 +224,13 @@ def test_the_loop_steps_the_controller_by_the_control_period(table_scene):
     hand = HumanHand()
     frames = np.stack([hand.keypoints(neutral()), hand.keypoints(fist()),
                        hand.keypoints(fist())])
-    hpe_t = np.array([0.0, 0.04, 0.08])
+    hpe_t = np.array([0.0, 0.04, 0.12])
     loop = SimulationLoop(Simulation(table_scene.trial_model("can"), timestep=0.002),
                           world_frame_retargeter(robot, "clik-prioritized"), 100.0)
     assert loop.substeps == 5
-    _, record = loop.run(hpe_t, frames, duration=0.12)
+    _, record = loop.run(hpe_t, frames)  # to the last reading: 0.12 s, 12 cycles
+    # Cycle k's record is the state at its end, (k + 1) T_c.
+    np.testing.assert_allclose(record["t"], 0.01 * np.arange(1, 13), atol=1e-12)
     by_hand = world_frame_retargeter(robot, "clik-prioritized")
     commands = []
     delivered = 0
