@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 
@@ -100,6 +101,41 @@ def test_reference_points_interpolate_the_unfiltered_scaled_stream():
     middle = preprocessor.hand_points(0.5 * (frames[0] + frames[1]))
     np.testing.assert_allclose(points[1], middle, atol=1e-12)
     np.testing.assert_allclose(points[3], preprocessor.hand_points(frames[1]), atol=1e-12)
+
+
+def test_reference_points_interpolate_between_the_right_readings_and_hold_the_ends():
+    """Three readings, unevenly spaced: a control step between two is the linear blend of
+    those two (by its time), one after the last holds the last; a stream of one reading
+    holds it throughout."""
+    preprocessor = Preprocessor(load_model("shadow_hand"))
+    hand = HumanHand()
+    frames = np.stack([hand.keypoints(neutral()), hand.keypoints(neutral() * 0.5),
+                       hand.keypoints(neutral() * 0.2)])
+    t = np.array([0.0, 1.0, 3.0])
+    control_t = np.array([0.0, 0.25, 1.0, 2.5, 3.0, 4.0])
+    points = reference_points(_result(control_t, np.zeros((6, 21, 3))), preprocessor, t,
+                              frames)
+    expected = [frames[0], 0.75 * frames[0] + 0.25 * frames[1], frames[1],
+                0.25 * frames[1] + 0.75 * frames[2], frames[2], frames[2]]
+    for k, frame in enumerate(expected):
+        np.testing.assert_allclose(points[k], preprocessor.hand_points(frame), atol=1e-12,
+                                   err_msg=f"control step {k} at t = {control_t[k]}")
+    single = reference_points(_result(control_t[:3], np.zeros((3, 21, 3))), preprocessor,
+                              t[1:2], frames[1:2])
+    np.testing.assert_allclose(single, np.repeat(preprocessor.hand_points(frames[1])[None], 3,
+                                                 axis=0), atol=1e-12)
+
+
+def test_table_one_keeps_seed_zeros_run_against_its_reference():
+    """The run kept for the figures is seed 0's, its desired points the reference."""
+    robot = load_model("shadow_hand")
+    config = EvalConfig(model="shadow_hand", duration=0.5, seeds=2)
+    keep: dict = {}
+    runs = _synthetic_runs(robot, config, "slow", 5.0, 0.2, "clik-single", keep=keep)
+    kept = keep["clik-single"]
+    again = run_errors(dataclasses.replace(kept, desired=kept.desired), kept.desired)
+    assert again["all_joints_mm"] == pytest.approx(runs[0]["all_joints_mm"], rel=1e-12)
+    assert runs[0]["all_joints_mm"] != pytest.approx(runs[1]["all_joints_mm"], rel=1e-6)
 
 
 def test_run_errors_are_against_the_reference_and_the_target_errors_against_the_targets():
