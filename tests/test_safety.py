@@ -87,6 +87,35 @@ def test_a_solution_without_its_residual_is_measured_against_the_box() -> None:
     assert far.tolist() == [0.0, 0.0] and stats.failed_solves == 1
 
 
+def test_the_policys_boundaries_measured_against_the_box() -> None:
+    """A back-end that leaves primal_residual NaN, on a box with an upper bound of 0 (so
+    that each excess is exact): at most MAX_PROJECTION outside is projected, not failed;
+    exactly CLAMP_COUNT_TOLERANCE outside is rounding (not counted); exactly
+    QUIET_PROJECTION outside is counted but not warned; an empty problem is taken."""
+    from qpretarget.control.safety import QUIET_PROJECTION
+
+    lower, upper = np.array([-1.0]), np.array([0.0])
+
+    def outcome(x):
+        stats = ControllerStats()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            step = step_from(QPResult(np.array(x), True), lower.copy(), upper.copy(), stats,
+                             "daqp")
+        return step, stats, caught
+
+    step, stats, caught = outcome([MAX_PROJECTION])
+    assert step.tolist() == [0.0] and stats.failed_solves == 0
+    assert stats.projected_solves == 1 and len(caught) == 1
+    step, stats, caught = outcome([CLAMP_COUNT_TOLERANCE])
+    assert step.tolist() == [0.0] and stats.projected_solves == 0 and caught == []
+    step, stats, caught = outcome([QUIET_PROJECTION])
+    assert step.tolist() == [0.0] and stats.projected_solves == 1 and caught == []
+    stats = ControllerStats()
+    empty = step_from(QPResult(np.zeros(0), True), np.zeros(0), np.zeros(0), stats, "daqp")
+    assert empty.shape == (0,) and stats.failed_solves == 0 and stats.projected_solves == 0
+
+
 def test_rounding_outside_the_box_is_clipped_but_not_counted() -> None:
     """Up to CLAMP_COUNT_TOLERANCE outside (DAQP's own tolerance leaves up to 1e-6) the
     answer is clipped back into the box without counting a projection."""
