@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from qpretarget.apps.bench import SOLVE_API_ROW, bench_step, smooth_joint_trajectory
 from qpretarget.apps.cli import main
@@ -100,3 +101,40 @@ def test_an_iterative_solvers_rows_compare_with_mink_on_an_exact_solver():
                             dt=0.01, block=30)
     assert exact["same_solution_solver"] == "daqp" and exact["same_solution_rel"] < 1e-9
     assert "(mink with" not in format_rows([exact])
+
+
+def test_same_as_mink_is_the_largest_difference_over_the_largest_velocity(monkeypatch):
+    """With our velocity moved by a known 1e-3 rad/s on one joint, same_solution_rel is
+    1e-3 over the largest velocity mink.solve_ik returned in the run."""
+    import mink
+
+    import qpretarget.apps.bench as bench
+
+    robot = load_model("shadow_hand")
+    stream = bench.target_stream(robot, smooth_joint_trajectory(robot, 40, 0.01), palm=False)
+    ours, theirs, seen = bench.solve_ik, mink.solve_ik, []
+
+    def offset(*args, **kwargs):
+        velocity = ours(*args, **kwargs).copy()
+        velocity[3] += 1e-3
+        return velocity
+
+    def recorded(*args, **kwargs):
+        velocity = theirs(*args, **kwargs)
+        seen.append(np.abs(velocity).max())
+        return velocity
+
+    monkeypatch.setattr(bench, "solve_ik", offset)
+    monkeypatch.setattr(mink, "solve_ik", recorded)
+    row = bench.bench_solve_api(robot, "shadow_hand", stream, "daqp", steps=10, warmup=5,
+                                dt=0.01, block=20)
+    assert len(seen) == 15 and 0.0 < max(seen) < 1.0, max(seen)  # measured: 0.2 rad/s
+    assert row["same_solution_rel"] == pytest.approx(1e-3 / max(seen), rel=1e-5)
+    # A stream at rest (the home pose, met from the start): every velocity is exactly 0,
+    # and so is the difference (without the offset): 0, not 0 / 0.
+    monkeypatch.setattr(bench, "solve_ik", ours)
+    rest = bench.target_stream(robot, np.tile(robot.initial_q(), (15, 1)), palm=False)
+    seen.clear()
+    row = bench.bench_solve_api(robot, "shadow_hand", rest, "daqp", steps=10, warmup=5,
+                                dt=0.01, block=20)
+    assert max(seen) == 0.0 and row["same_solution_rel"] == 0.0
