@@ -224,7 +224,7 @@ def test_the_loop_steps_the_controller_by_the_control_period(table_scene):
     hand = HumanHand()
     frames = np.stack([hand.keypoints(neutral()), hand.keypoints(fist()),
                        hand.keypoints(fist())])
-    hpe_t = np.array([0.0, 0.04, 0.12])
+    hpe_t = 5.0 + np.array([0.0, 0.04, 0.12])  # the stream's own clock starts at 5 s
     loop = SimulationLoop(Simulation(table_scene.trial_model("can"), timestep=0.002),
                           world_frame_retargeter(robot, "clik-prioritized"), 100.0)
     assert loop.substeps == 5
@@ -236,7 +236,7 @@ def test_the_loop_steps_the_controller_by_the_control_period(table_scene):
     delivered = 0
     for k in range(12):
         # The readings due by cycle k's start (k * 10 ms), then one step of 10 ms.
-        while delivered < len(hpe_t) and hpe_t[delivered] <= k * 0.01 + 1e-9:
+        while delivered < len(hpe_t) and hpe_t[delivered] - 5.0 <= k * 0.01 + 1e-9:
             by_hand.update(frames[delivered], float(hpe_t[delivered]))
             delivered += 1
         commands.append(by_hand.step(0.01).copy())
