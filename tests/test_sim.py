@@ -307,7 +307,8 @@ def test_the_success_rule_at_its_edges():
     # Up from 0.5 s to the end of the record (3.0 s).
     assert at_threshold["time_held"] == pytest.approx(2.5)
     empty = judge_lift(np.zeros(0), np.zeros((0, 3)), rest_height=0.3)
-    assert empty == {"success": False, "max_lift": 0.0, "time_held": 0.0}
+    assert empty == {"success": False, "max_lift": 0.0, "time_held": 0.0,
+                     "failure_reason": "not_lifted"}
 
 
 # --- trial files -------------------------------------------------------------------------------
