@@ -13,7 +13,6 @@ from pathlib import Path
 from .. import __version__
 from ..exceptions import (
     InvalidInputFile,
-    InvalidKeypoints,
     InvalidParameter,
     QPRetargetError,
     UnknownController,
@@ -56,7 +55,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return text + " (default: %(default)s)"
 
 
-def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> None:
+def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False,
+                     many_models: bool = False) -> None:
     """The options of a retargeting run (``demo`` and ``retarget``).
 
     They default to None, "not given", so that a ``--config`` file's value stands unless
@@ -71,10 +71,12 @@ def _add_run_options(parser: argparse.ArgumentParser, demo: bool = False) -> Non
                         "(whose hpe_rate counts too), or RetargeterConfig.save's file; the "
                         "flags given override its values (default: none, the defaults "
                         "shown here)")
-    parser.add_argument("--model", default=None,
+    parser.add_argument("--model", default=None, action="append" if many_models else "store",
                         help="built-in model name (shadow_hand, shadow_ur10), an MJCF path "
                         "(.xml) or a URDF path (.urdf) "
-                        f"(default: {RetargeterConfig.model})")
+                        + ("(repeat it for several hands, one output subfolder each) "
+                           if many_models else "")
+                        + f"(default: {RetargeterConfig.model})")
     parser.add_argument("--keypoint-map", default=None,
                         help="keypoint map: a shipped map's name, a JSON file, or a "
                         "dex-retargeting YAML config (which loads its own URDF) (default: the "
@@ -271,29 +273,10 @@ def format_skipped(settings: dict) -> str:
             + ", ".join(f"{k} {v}" for k, v in counts.items()) + ")")
 
 
-def _nothing_used(source: str, settings: dict) -> str:
-    """Why a run used none of its readings, with the flag that would help."""
-    counts = settings.get("skipped_readings", {})
-    text = (f"no reading of {source} was used, so there is nothing to retarget"
-            f"{format_skipped(settings).replace('  skipped readings:', '; skipped:')}.")
-    if counts.get("wrong_hand") and settings.get("hand") == "right":
-        text += " The input is a left hand: pass --hand left to mirror it (or --hand auto)."
-    elif counts.get("wrong_hand") and settings.get("hand") == "left":
-        text += " The input is a right hand: pass --hand right (or --hand auto)."
-    elif counts.get("implausible_scale"):
-        text += " The hand is out of scale: the input must be in metres."
-    return text
-
-
 def _run(config, hpe_t, keypoints, hpe_rate: float | None, progress: bool | None):
-    from ..metrics import summarize
-    from ..retarget import Retargeter
+    from ..batch import run_timed
 
-    retargeter = Retargeter(config=config)
-    started = time.perf_counter()
-    result = retargeter.run(hpe_t, keypoints, hpe_rate=hpe_rate, progress=progress)
-    wall = time.perf_counter() - started
-    return result, summarize(result), wall
+    return run_timed(config, hpe_t, keypoints, hpe_rate, progress=progress)
 
 
 def _options_not_taken(controller: str, params: dict) -> InvalidParameter | None:
@@ -460,6 +443,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _retarget(args: argparse.Namespace) -> int:
+    from ..batch import retarget_sequence
     from ..io import read_keypoints
     from ..metrics import format_summary
     from .plots import plot_finger_errors
@@ -473,17 +457,11 @@ def _retarget(args: argparse.Namespace) -> int:
             ".npz to any other name.")
     sequence = read_keypoints(args.input, fps=args.fps, trust_pickle=args.trust_pickle)
     config, hpe_rate = _run_config(args, sequence.t)
-    result, summary, wall = _run(config, sequence.t, sequence.keypoints, hpe_rate,
-                                 progress=None if not args.quiet else False)
-    result.settings.update(input=str(args.input))
-    if result.settings["readings_used"] == 0:
-        raise InvalidKeypoints(_nothing_used(args.input, result.settings))
-    if sequence.duplicates_dropped:
-        # Frames the reader dropped for a repeated time stamp count with the run's.
-        result.settings["skipped_readings"]["duplicate_time"] += sequence.duplicates_dropped
-        result.settings["readings_skipped"] += sequence.duplicates_dropped
-        result.settings["frames_read"] += sequence.duplicates_dropped
-    path = result.save(args.output)
+    # The run of one input of `qpretarget batch` too (qpretarget.batch).
+    result, summary, wall = retarget_sequence(sequence, output, config, hpe_rate,
+                                              source=str(args.input),
+                                              progress=None if not args.quiet else False)
+    path = output
     print(format_summary(summary))
     print(format_skipped(result.settings))
     print(f"  wall time {wall:.1f} s for {len(sequence.t)} frames")
@@ -986,6 +964,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "numpy arrays, lists, dicts and numbers only, refuse the rest)")
     retarget.set_defaults(func=_retarget)
 
+    from .batch import add_batch_parser, add_bench_batch_parser
+
+    add_batch_parser(sub, _add_run_options, _HelpFormatter)
+
     bench = sub.add_parser(
         "bench", help="benchmarks (median and tails, ratios to mink); without a subcommand: "
         "the stream benchmark")
@@ -1050,6 +1032,7 @@ def build_parser() -> argparse.ArgumentParser:
     robust.add_argument("--json", default=argparse.SUPPRESS,
                         help="write the report as JSON (default: none)")
     robust.set_defaults(func=_bench_robust)
+    add_bench_batch_parser(bench_sub)
 
     evaluate = sub.add_parser("eval", help="evaluations: the paper's experiments")
     eval_sub = evaluate.add_subparsers(dest="eval_command", required=True)
