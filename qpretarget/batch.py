@@ -51,6 +51,7 @@ from typing import Any
 
 from .exceptions import InvalidKeypoints, InvalidParameter, QPRetargetError
 from .io import SUPPORTED_SUFFIXES, KeypointSequence, read_keypoints
+from .video import VIDEO_SUFFIXES
 
 __all__ = [
     "JOURNAL_NAME",
@@ -264,9 +265,11 @@ class BatchReport:
 
 
 def find_inputs(paths: Iterable[str | Path],
-                suffixes: Sequence[str] = SUPPORTED_SUFFIXES) -> list[tuple[Path, Path]]:
+                suffixes: Sequence[str] = SUPPORTED_SUFFIXES + VIDEO_SUFFIXES
+                ) -> list[tuple[Path, Path]]:
     """The input files of ``paths`` (files as given, folders searched recursively for
-    files the readers take), each with its output name relative to the output folder.
+    files the readers take, videos included), each with its output name relative to the
+    output folder.
 
     A file given by name is named after its own name; a file found in a folder keeps its
     place under that folder. Hidden files and folders are left out.

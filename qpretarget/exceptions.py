@@ -52,6 +52,7 @@ __all__ = [
     "UnknownTaskFrame",
     "UnknownTrajectory",
     "UntrustedPickle",
+    "VideoExtraNotInstalled",
     "ViewerUnavailable",
 ]
 
@@ -244,6 +245,11 @@ class UnknownTrajectory(QPRetargetError, KeyError):
 
 class InputFileNotFound(InvalidInputFile, FileNotFoundError):
     """An input file does not exist (also a FileNotFoundError, for callers that catch that)."""
+
+
+class VideoExtraNotInstalled(InvalidInputFile, ImportError):
+    """A video was given, and MediaPipe (the ``video`` extra) is not installed; the message
+    carries the pip command that installs it (also an ImportError)."""
 
 
 class UnknownKeypoint(QPRetargetError, ValueError):

@@ -304,11 +304,18 @@ def read_keypoints(path: str | Path, fps: float | None = None, *, trust_pickle: 
         return _read_npz(path, fps, duplicate_times)
     if suffix in (".pkl", ".pickle"):
         return _read_pickle(path, fps, trust_pickle)
+    from .video import VIDEO_SUFFIXES
+
+    if suffix in VIDEO_SUFFIXES:
+        from .video import read_video  # MediaPipe on every frame: the video extra
+
+        return read_video(path, fps=fps)
     raise InvalidInputFile(
         f"{path}: unknown extension {suffix or '(none)'!r}. qpretarget reads "
         f"{', '.join(SUPPORTED_SUFFIXES)}: an .npz in {_PLAIN_HELP}, or in {_MEDIAPIPE_HELP}; "
-        f"or a pickled list of (21, 3) arrays with {OPTION}=... Convert the file to one of "
-        "these.", parameter="fps"
+        f"or a pickled list of (21, 3) arrays with {OPTION}=...; or a video "
+        "(.mp4, with the video extra: pip install \"qpretarget[video]\"). Convert the file to "
+        "one of these.", parameter="fps"
     )
 
 

@@ -967,6 +967,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .batch import add_batch_parser, add_bench_batch_parser
 
     add_batch_parser(sub, _add_run_options, _HelpFormatter)
+    from .live import add_video_parsers
+
+    add_video_parsers(sub, _add_run_options, _HelpFormatter)
 
     bench = sub.add_parser(
         "bench", help="benchmarks (median and tails, ratios to mink); without a subcommand: "
