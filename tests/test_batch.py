@@ -241,3 +241,16 @@ def test_ray_tasks_write_the_files_of_the_local_pool(tmp_path):
         relative = source.relative_to(tmp_path / "in").with_suffix(".npz")
         _same_as_single(tmp_path / "ray" / relative, tmp_path / "local" / relative)
     assert np.all([row.error == "" for row in remote.rows])
+
+
+def test_bench_batch_reports_ratios_to_one_worker_and_equal_outputs(tmp_path, capsys):
+    report = tmp_path / "bench.json"
+    assert main(["bench", "batch", "--inputs", "2", "--duration", "0.4", "--repeats", "1",
+                 "--no-ray", "--json", str(report)]) == 0
+    printed = capsys.readouterr().out
+    assert "2 synthetic inputs" in printed and "load average" in printed
+    rows = json.loads(report.read_text())
+    assert [row["setting"] for row in rows] == ["1 worker", "2 workers"]
+    assert rows[0]["ratio"] == 1.0 and rows[1]["ratio"] > 0
+    assert rows[0]["frames"] == rows[1]["frames"] == 2 * 13
+    assert [row["outputs_differing"] for row in rows] == [0, 0]

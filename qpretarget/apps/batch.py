@@ -178,51 +178,69 @@ def add_bench_batch_parser(bench_sub) -> None:
 
 def run_bench_batch(args: argparse.Namespace) -> int:
     """``qpretarget bench batch``."""
+    import os
+
     config = {"model": args.model, "controller": args.controller}
     settings: list[tuple[str, dict]] = [("1 worker", {"workers": 1}),
                                         ("2 workers", {"workers": 2})]
+    ray: Any = None
     if not args.no_ray:
         import importlib.util
 
         if importlib.util.find_spec("ray") is None:
             print(f"Ray is not installed: its row is left out (`{RAY_INSTALL}`)")
         else:
-            # Started by the first Ray run (after the local ones, which it would slow).
-            settings.append(("Ray, 2 CPUs", {"ray": True, "ray_num_cpus": 2}))
-    with tempfile.TemporaryDirectory(prefix="qpretarget-bench-batch-") as folder:
-        root = Path(folder)
-        inputs = make_bench_inputs(root / "inputs", args.inputs, args.duration)
-        print(f"qpretarget bench batch: {len(inputs)} synthetic inputs of {args.duration:g} "
-              f"s at 30 Hz, {args.model}, {args.controller}; median of {args.repeats} runs")
-        rows: list[dict[str, Any]] = []
-        for name, options in settings:
-            walls, frames = [], 0
+            ray = importlib.import_module("ray")
+            # Started before the timed runs, which would otherwise count its start-up.
+            ray.init(num_cpus=2, log_to_driver=False)
+            settings.append(("Ray, 2 CPUs", {"ray": True}))
+    walls: dict[str, list[float]] = {name: [] for name, _ in settings}
+    frames: dict[str, int] = {}
+    load_before = os.getloadavg()[0]
+    try:
+        with tempfile.TemporaryDirectory(prefix="qpretarget-bench-batch-") as folder:
+            root = Path(folder)
+            inputs = make_bench_inputs(root / "inputs", args.inputs, args.duration)
+            print(f"qpretarget bench batch: {len(inputs)} synthetic inputs of "
+                  f"{args.duration:g} s at 30 Hz, {args.model}, {args.controller}; median of "
+                  f"{args.repeats} runs of each setting, the settings taken in turn")
+            # In turn (1, 2, Ray, 1, 2, Ray, ...), so that a change of the machine's load
+            # weighs on every setting alike.
             for _ in range(args.repeats):
-                out = root / f"out-{len(rows)}"
-                started = time.perf_counter()
-                report = retarget_many([root / "inputs"], out, config, force=True,
-                                       progress=False, **options)
-                walls.append(time.perf_counter() - started)
-                frames = report.frames_done
-                if report.count("failed"):
-                    raise InvalidParameter(f"bench batch: {report.count('failed')} inputs "
-                                           f"failed ({report.rows[0].error})")
-            rows.append({"setting": name, "frames": frames,
-                         "wall_s": statistics.median(walls),
-                         "frames_per_s": frames / statistics.median(walls),
-                         "walls_s": walls})
-        reference = root / "out-0"
-        for index, row in enumerate(rows[1:], start=1):
-            row["outputs_differing"] = sum(
+                for index, (name, options) in enumerate(settings):
+                    started = time.perf_counter()
+                    report = retarget_many([root / "inputs"], root / f"out-{index}", config,
+                                           force=True, progress=False, **options)
+                    walls[name].append(time.perf_counter() - started)
+                    frames[name] = report.frames_done
+                    if report.count("failed"):
+                        raise InvalidParameter(
+                            f"bench batch: {report.count('failed')} inputs failed "
+                            f"({report.rows[0].error})")
+            reference = root / "out-0"
+            differing = {name: sum(
                 bool(differing_keys(reference / path.name, root / f"out-{index}" / path.name))
                 for path in sorted(reference.glob("*.npz")))
+                for index, (name, _) in enumerate(settings)}
+    finally:
+        if ray is not None:
+            ray.shutdown()
+    rows: list[dict[str, Any]] = []
+    for name, _ in settings:
+        median = statistics.median(walls[name])
+        rows.append({"setting": name, "frames": frames[name], "wall_s": median,
+                     "frames_per_s": frames[name] / median, "walls_s": walls[name],
+                     "outputs_differing": differing[name]})
     for row in rows:
         row["ratio"] = row["frames_per_s"] / rows[0]["frames_per_s"]
-        same = ("" if "outputs_differing" not in row else
+        same = ("" if row is rows[0] else
                 f"  outputs differing from 1 worker's: {row['outputs_differing']}")
         print(f"  {row['setting']:12s} {row['frames_per_s']:8.0f} frames/s  "
               f"x{row['ratio']:.2f}  (median wall {row['wall_s']:.1f} s of "
               f"{', '.join(f'{w:.1f}' for w in row['walls_s'])}){same}")
+    print(f"  load average (1 min) {load_before:.1f} before, {os.getloadavg()[0]:.1f} after, "
+          f"on {os.cpu_count()} CPUs: a ratio below 2 on a loaded machine is the share of "
+          "the CPUs the other processes left")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return 0
