@@ -245,7 +245,13 @@ SUMMARY_COLUMNS = tuple(item.name for item in fields(BatchRow))
 
 @dataclass
 class BatchReport:
-    """The rows of a batch, one per input and model, and where the tables were written."""
+    """The rows of a batch, one per input and model, and where the tables were written.
+
+    Example:
+        >>> report = BatchReport([BatchRow("a.npz", "shadow_hand", "a.npz", "done", 30)])
+        >>> report.count("done"), report.frames_done
+        (1, 30)
+    """
 
     rows: list[BatchRow] = field(default_factory=list)
     summary_csv: Path | None = None

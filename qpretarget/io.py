@@ -247,6 +247,9 @@ def read_keypoints(path: str | Path, fps: float | None = None, *, trust_pickle: 
        Unpickling can run code, so by default only numpy arrays, lists, tuples, dicts and
        numbers are built, and a pickle that needs anything else is refused
        (:class:`~qpretarget.exceptions.UntrustedPickle`).
+    4. A video (``.mp4``, ... :data:`qpretarget.video.VIDEO_SUFFIXES`), with the ``video``
+       extra: MediaPipe Hands on every frame (:func:`qpretarget.video.read_video`); frames
+       without a hand are invalid.
 
     Time stamps must be finite and increasing (the message names the first bad frame); a
     frame whose time repeats the previous one's is dropped and counted

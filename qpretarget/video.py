@@ -167,7 +167,15 @@ class HandTracker:
 
 @dataclass
 class TrackedVideo:
-    """The hand landmarks of every frame of a video (NaN where no hand was detected)."""
+    """The hand landmarks of every frame of a video (NaN where no hand was detected).
+
+    Example:
+        >>> blank = np.full((2, 21, 3), np.nan)
+        >>> tracked = TrackedVideo(blank, blank, np.array([False, False]),
+        ...                        np.array(["", ""]), np.zeros(2), 30.0, np.arange(2) / 30)
+        >>> tracked.detection_rate, tracked.hand, tracked.to_sequence().num_valid
+        (0.0, '', 0)
+    """
 
     world_landmarks: np.ndarray
     image_landmarks: np.ndarray
@@ -183,6 +191,7 @@ class TrackedVideo:
 
     @property
     def frames(self) -> int:
+        """The number of frames tracked."""
         return len(self.detected)
 
     @property
@@ -296,6 +305,10 @@ def read_video(path: str | Path, fps: float | None = None, mirrored: bool = Fals
     Raises:
         VideoExtraNotInstalled: MediaPipe is not installed (the message says how).
         InvalidParameter: ``fps`` disagrees with the video's frame rate.
+
+    Example (needs the video extra)::
+
+        sequence = read_video("hand.mp4")  # as read_keypoints("hand.mp4")
     """
     tracked = track_video(path, mirrored=mirrored, progress=False)
     if fps is not None and not math.isclose(fps, tracked.fps, rel_tol=1e-6):
