@@ -51,9 +51,11 @@ def add_video_parsers(sub, add_run_options, formatter_class) -> None:
         f"`{VIDEO_INSTALL}`)")
     source = live.add_mutually_exclusive_group(required=True)
     source.add_argument("--camera", type=int, default=None, metavar="INDEX",
-                        help="the camera (OpenCV's device index, e.g. 0)")
+                        help="the camera (OpenCV's device index, e.g. 0) (default: none; "
+                        "give it or --video)")
     source.add_argument("--video", default=None, metavar="FILE",
-                        help="a video file standing in for a camera, paced at its frame rate")
+                        help="a video file standing in for a camera, paced at its frame rate "
+                        "(default: none; give it or --camera)")
     add_run_options(live)
     live.add_argument("--mirrored", action="store_true",
                       help="the image is a mirror (selfie) image (default: not mirrored)")
