@@ -9,6 +9,9 @@ Example:
 
 __version__ = "0.1.0"
 
+# First, before the slow imports: in the command's process, a Ctrl-C while it starts
+# ends it quietly (the module does it when imported; nothing changes elsewhere).
+from . import _startup  # noqa: F401
 from .exceptions import QPRetargetError, QPRetargetWarning
 from .models import KeypointMap, RobotModel, load_model
 from .results import RetargetResult

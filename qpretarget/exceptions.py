@@ -32,6 +32,7 @@ __all__ = [
     "NoSolutionFound",
     "NonFiniteInput",
     "OPTION",
+    "OutputNotWritable",
     "PeerAssetsNotFound",
     "PeerNotInstalled",
     "QPRetargetError",
@@ -394,6 +395,11 @@ class UntrustedPickle(InvalidInputFile):
 class RunTooLarge(InvalidParameter):
     """A run would hold more control steps or resampled readings than the memory bound
     allows; refused before anything is allocated."""
+
+
+class OutputNotWritable(QPRetargetError, OSError):
+    """A file cannot be written (a folder in its place, no folder, no permission, a full
+    disk); nothing was left behind, and the file that was there before is unchanged."""
 
 
 class RenderingUnavailable(QPRetargetError):

@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .atomic_files import write_with
 from .exceptions import (
     OPTION,
     InputFileNotFound,
@@ -44,6 +45,7 @@ __all__ = [
     "DuplicateTimes",
     "KeypointSequence",
     "SUPPORTED_SUFFIXES",
+    "check_regular_file",
     "read_keypoints",
     "write_keypoints",
 ]
@@ -486,5 +488,44 @@ def write_keypoints(path: str | Path, seq: KeypointSequence) -> Path:
         "keypoints": seq.keypoints, "t": seq.t, "valid": np.asarray(seq.valid, dtype=bool)}
     if seq.fps is not None:
         arrays["fps"] = np.float64(seq.fps)
-    np.savez(path, **arrays)
+    return write_with(path, lambda stream: np.savez(stream, **arrays))
+
+
+def check_regular_file(path: str | Path, what: str = "file") -> Path:
+    """``path`` as a Path, when it is a regular file (links followed); checked without
+    opening it, so that a FIFO or a device cannot block or feed the reader forever.
+
+    Args:
+        path: The file to read.
+        what: What the file is, for the message (``"results file"``).
+
+    Raises:
+        InputFileNotFound: Nothing is there.
+        InvalidInputFile: A folder, a FIFO, a device or a socket is there.
+
+    Example:
+        >>> import os, tempfile
+        >>> fifo = os.path.join(tempfile.mkdtemp(), "pipe")
+        >>> os.mkfifo(fifo)
+        >>> try:
+        ...     check_regular_file(fifo, "results file")
+        ... except InvalidInputFile as error:
+        ...     print(str(error).split(":")[1].strip())
+        it is a FIFO (a named pipe), not a regular file; give a results file
+    """
+    import stat
+
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise InputFileNotFound(f"No such {what}: {path} (resolved to {path.absolute()}).") \
+            from None
+    except OSError as error:
+        raise InvalidInputFile(f"{path}: it cannot be read ({error.strerror or error}).") \
+            from None
+    if not stat.S_ISREG(mode):
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO (a named pipe)"
+                if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device")
+        raise InvalidInputFile(f"{path}: it is {kind}, not a regular file; give a {what}.")
     return path

@@ -62,6 +62,8 @@ from typing import Any
 
 import numpy as np
 
+from .atomic_files import write_with
+from .embedded_model import compile_embedded_model, read_assets_zip
 from .exceptions import InvalidInputFile, InvalidParameter
 
 __all__ = [
@@ -124,14 +126,15 @@ class RetargetResult:
         # Any: numpy's stub types savez_compressed(**arrays) against its keyword
         # ``allow_pickle: bool`` as well, so a dict of arrays is rejected.
         extra: dict[str, Any] = self.extra
-        np.savez_compressed(
-            path, t=self.t, q=self.q, joint_names=np.asarray(self.joint_names, dtype=str),
+        arrays = dict(
+            t=self.t, q=self.q, joint_names=np.asarray(self.joint_names, dtype=str),
             targets=self.targets, desired=self.desired, robot_points=self.robot_points,
             site_names=np.asarray(self.site_names, dtype=str), model=np.asarray(self.model),
             model_xml=np.asarray(self.model_xml), step_time=self.step_time, hpe_t=self.hpe_t,
             keypoints=self.keypoints, settings=np.asarray(json.dumps(self.settings)),
             model_assets=_zip_files(self.model_assets), **extra)
-        return path
+        # Whole or not at all: an interrupt or a full disk leaves the previous file.
+        return write_with(path, lambda stream: np.savez_compressed(stream, **arrays))
 
     @property
     def config(self) -> Any:
@@ -151,8 +154,14 @@ class RetargetResult:
         data = self.settings.get("config")
         return None if data is None else RetargeterConfig.from_dict(data)
 
-    def compile_model(self):
-        """The ``mujoco.MjModel`` of ``model_xml`` with ``model_assets``, from any folder.
+    def compile_model(self, label: str = "the results"):
+        """The ``mujoco.MjModel`` of ``model_xml`` with ``model_assets``, from any folder,
+        and from them alone (:func:`~qpretarget.embedded_model.compile_embedded_model`:
+        no file of the disk is read, sizes are bounded; ``label`` names the file in an
+        error).
+
+        Raises:
+            InvalidInputFile: The model is refused, or does not compile.
 
         Example:
             >>> from qpretarget.models import load_model
@@ -162,9 +171,7 @@ class RetargetResult:
             >>> result.compile_model().nq
             24
         """
-        import mujoco
-
-        return mujoco.MjModel.from_xml_string(self.model_xml, assets=dict(self.model_assets))
+        return compile_embedded_model(self.model_xml, self.model_assets, label)
 
     @classmethod
     def load(cls, path: str | Path) -> RetargetResult:
@@ -176,12 +183,22 @@ class RetargetResult:
                     f"{path} is not a qpretarget results file: it lacks {', '.join(missing)}.")
             known = set(REQUIRED_KEYS) | {"desired", "model_assets"}
             desired = data["desired"] if "desired" in data.files else data["targets"]
-            assets = (_unzip_files(data["model_assets"]) if "model_assets" in data.files
-                      else {})
+            assets = (read_assets_zip(data["model_assets"], str(path))
+                      if "model_assets" in data.files else {})
+            try:
+                settings = json.loads(str(data["settings"]))
+            except ValueError as error:  # JSONDecodeError, or nested past the recursion limit
+                raise InvalidInputFile(f"{path}: its settings are not JSON ({error}).") from None
+            except RecursionError:
+                raise InvalidInputFile(f"{path}: its settings are nested too deep to read.") \
+                    from None
+            if not isinstance(settings, dict):
+                raise InvalidInputFile(f"{path}: its settings are {type(settings).__name__}, "
+                                       "not a JSON object.")
             return cls(data["t"], data["q"], data["joint_names"], data["targets"], desired,
                        data["robot_points"], data["site_names"], data["step_time"],
                        data["hpe_t"], data["keypoints"], str(data["model"]),
-                       str(data["model_xml"]), json.loads(str(data["settings"])),
+                       str(data["model_xml"]), settings,
                        {k: data[k] for k in data.files if k not in known}, assets)
 
 
@@ -195,8 +212,3 @@ def _zip_files(files: dict[str, bytes]) -> np.ndarray:
                              files[name])
     return np.frombuffer(buffer.getvalue(), dtype=np.uint8)
 
-
-def _unzip_files(array: np.ndarray) -> dict[str, bytes]:
-    """The files of an archive written by :func:`_zip_files`."""
-    with zipfile.ZipFile(io.BytesIO(np.asarray(array, dtype=np.uint8).tobytes())) as archive:
-        return {name: archive.read(name) for name in archive.namelist()}

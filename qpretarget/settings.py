@@ -43,6 +43,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from .atomic_files import write_text_atomic
 from .exceptions import InputFileNotFound, InvalidInputFile, InvalidParameter
 
 __all__ = ["Check", "Choice", "Config", "Data", "Flag", "Integer", "Number", "Text",
@@ -445,7 +446,7 @@ class Config:
             4
         """
         path = Path(path)
-        path.write_text(self.to_json(indent=2) + "\n", encoding="utf-8")
+        write_text_atomic(path, self.to_json(indent=2) + "\n")
         return path
 
     @classmethod

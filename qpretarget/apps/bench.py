@@ -34,6 +34,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..control import Controller, QPController, make_controller
 from ..keypoints import TIP_AND_DIP_POINTS, TIP_POINTS
 from ..models import RobotModel, load_model
@@ -471,6 +472,4 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
 
 def write_json(rows: list[dict[str, Any]] | dict[str, Any], path: str | Path) -> Path:
     """Write the rows as a JSON list (or a whole report as a JSON object)."""
-    path = Path(path)
-    path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-    return path
+    return write_text_atomic(path, json.dumps(rows, indent=2) + "\n")

@@ -72,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..config import CLIK_PRESETS
 from ..control import CONTROLLERS, QPController, make_controller
 from ..control.base import Controller
@@ -797,7 +798,7 @@ def write_outputs(report: StreamReport, out: str | Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     markdown = out / "bench.md"
-    markdown.write_text(format_report(report), encoding="utf-8")
+    write_text_atomic(markdown, format_report(report))
     return [markdown, write_json(report.as_dict(), out / "bench.json"),
             plot_stream_rows(report.rows, out / "bench.png",
                              title=f"{report.stream['frames']} frames, {report.iterations} "

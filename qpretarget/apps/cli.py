@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from .. import __version__
+from ..atomic_files import write_text_atomic
 from ..exceptions import (
     InvalidInputFile,
     InvalidKeypoints,
@@ -18,6 +21,7 @@ from ..exceptions import (
     QPRetargetError,
     UnknownController,
 )
+from .outputs import check_output_folder, check_outputs, naming_the_flag
 from .shared import LANDMARKS, MENAGERIE_HAND, shared_file
 
 #: Python parameters set by a flag whose name is not ``--`` and the parameter's name.
@@ -408,8 +412,7 @@ def _demo(args: argparse.Namespace) -> int:
     from ..synth import sample_hpe, slow_trajectory
     from .plots import plot_finger_errors
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_folder(args.out, "--out")
     trajectory = slow_trajectory(duration=args.duration, wrist_motion=True, seed=args.seed)
     rate = args.hpe_rate or 30.0
     hpe_t, frames = sample_hpe(trajectory, rate=rate, noise_std=args.noise, seed=args.seed)
@@ -435,7 +438,7 @@ def _demo(args: argparse.Namespace) -> int:
     plot_path = plot_finger_errors(
         result, out / "finger_errors.png",
         title=f"slow trajectory, {config.controller}, HPE {rate:g} Hz")
-    (out / "summary.json").write_text(json.dumps(
+    write_text_atomic(out / "summary.json", json.dumps(
         dict(summary.as_dict(), comparison=other_summary.as_dict()), indent=2) + "\n")
     print(f"qpretarget {__version__} demo: synthetic slow trajectory ({args.duration:g} s, "
           f"HPE {rate:g} Hz, noise {args.noise * 1e3:g} mm) on {config.model}")
@@ -471,6 +474,7 @@ def _retarget(args: argparse.Namespace) -> int:
             f"-o/--output {args.output}: the results file is an .npz archive; give a name "
             f"ending in .npz, in lower case (e.g. {output.with_suffix('.npz')}): numpy adds "
             ".npz to any other name.")
+    _check_run_outputs(args)
     sequence = read_keypoints(args.input, fps=args.fps, trust_pickle=args.trust_pickle)
     config, hpe_rate = _run_config(args, sequence.t)
     result, summary, wall = _run(config, sequence.t, sequence.keypoints, hpe_rate,
@@ -483,19 +487,38 @@ def _retarget(args: argparse.Namespace) -> int:
         result.settings["skipped_readings"]["duplicate_time"] += sequence.duplicates_dropped
         result.settings["readings_skipped"] += sequence.duplicates_dropped
         result.settings["frames_read"] += sequence.duplicates_dropped
-    path = result.save(args.output)
+    with naming_the_flag("-o/--output"):
+        path = result.save(args.output)
+    # The other outputs before any line is printed: a closed pipe (`| head`) stops the
+    # printing, not the writing.
+    if args.plot:
+        with naming_the_flag("--plot"):
+            plot_finger_errors(result, args.plot)
+    if args.json:
+        with naming_the_flag("--json"):
+            write_text_atomic(args.json, json.dumps(
+                dict(summary.as_dict(), skipped_readings=result.settings["skipped_readings"]),
+                indent=2) + "\n")
     print(format_summary(summary))
     print(format_skipped(result.settings))
     print(f"  wall time {wall:.1f} s for {len(sequence.t)} frames")
     print(f"wrote {path}")
-    if args.plot:
-        print(f"wrote {plot_finger_errors(result, args.plot)}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(
-            dict(summary.as_dict(), skipped_readings=result.settings["skipped_readings"]),
-            indent=2) + "\n")
-        print(f"wrote {args.json}")
+    for written in (args.plot, args.json):
+        if written:
+            print(f"wrote {written}")
     return 0
+
+
+def _check_run_outputs(args: argparse.Namespace) -> None:
+    """``retarget``'s outputs, before the run: each writable, none an input, no two one."""
+    from .outputs import check_outputs
+    from .plots import plot_format
+
+    if args.plot:
+        plot_format(args.plot, "--plot")
+    check_outputs({"-o/--output": args.output, "--json": args.json, "--plot": args.plot},
+                  inputs={"INPUT": args.input, "--config": args.config,
+                          "--keypoint-map": args.keypoint_map})
 
 
 def _bench_step(args: argparse.Namespace) -> int:
@@ -512,6 +535,7 @@ def _bench_step(args: argparse.Namespace) -> int:
     if stream_only:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench step`.")
+    check_outputs({"--json": args.json})
     models = [args.model] if isinstance(args.model, str) else args.model
     models = models or _default_bench_models()
     steps, warmup = (300, 50) if args.quick else (args.steps, args.warmup)
@@ -549,6 +573,7 @@ def _bench_robust(args: argparse.Namespace) -> int:
     if stream_only:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench robust`.")
+    check_outputs({"--json": args.json})
     model = args.model or DEFAULT_MODEL
     started = time.perf_counter()
     if args.soak is not None:
@@ -607,6 +632,7 @@ def _eval_paper(args: argparse.Namespace) -> int:
         run_paper_evaluation,
     )
 
+    check_output_folder(args.out, "--out")
     overrides = {"model": args.model}
     if args.seeds is not None:
         overrides["seeds"] = args.seeds
@@ -654,6 +680,9 @@ def _bench_stream(args: argparse.Namespace) -> int:
     )
 
     started = time.perf_counter()
+    check_outputs({"--json": args.json})
+    if args.out:
+        check_output_folder(args.out, "--out")
     # --frames wins over --quick; 0 is a bad value, not "unset".
     frames = args.frames if args.frames is not None else (QUICK_FRAMES if args.quick else None)
     configs = _dex_hand_configs(args)
@@ -787,7 +816,7 @@ def _bench_dex_hands(args: argparse.Namespace, configs: list[Path], frames: int 
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench.md").write_text(text, encoding="utf-8")
+        write_text_atomic(out / "bench.md", text)
         written = [out / "bench.md", write_json(document(reports, wall), out / "bench.json")]
         print("wrote " + ", ".join(str(path) for path in written))
     print(f"wall time {time.perf_counter() - started:.1f} s")
@@ -831,6 +860,7 @@ def _render(args: argparse.Namespace) -> int:
     if args.output is None and args.frames is None:
         raise InvalidParameter("Nothing to write: give -o video.mp4, or --frames DIR for PNG "
                                "frames.")
+    _check_render_outputs(args)
     report = render_file(args.input, args.output, frames_dir=args.frames, width=args.width,
                          height=args.height, fps=args.fps, camera=args.camera,
                          speed=args.speed, keypoints=not args.no_keypoints,
@@ -842,6 +872,21 @@ def _render(args: argparse.Namespace) -> int:
           f"{args.height}, {report.render_s_per_frame * 1e3:.0f} ms of rendering per frame, "
           f"{report.wall_s:.1f} s in all")
     return 0
+
+
+def _check_render_outputs(args: argparse.Namespace) -> None:
+    """``render``'s outputs and image size, before the file is read."""
+    from .outputs import check_output_folder, check_outputs
+    from .render import VIDEO_SUFFIXES, check_image_size
+
+    check_image_size(args.width, args.height)
+    if args.output is not None and Path(args.output).suffix.lower() not in VIDEO_SUFFIXES:
+        raise InvalidParameter(f"-o/--output {args.output}: a video is written as "
+                               f"{', '.join(VIDEO_SUFFIXES)} (H.264); or give --frames DIR "
+                               "for PNG frames.")
+    check_outputs({"-o/--output": args.output}, inputs={"INPUT": args.input})
+    if args.frames is not None:
+        check_output_folder(args.frames, "--frames")
 
 
 def _view(args: argparse.Namespace) -> int:
@@ -893,6 +938,14 @@ def _sim_grasp(args: argparse.Namespace) -> int:
     from .grasp_experiment import DEFAULT_CONTROLLERS, run_grasp_experiment
 
     started = time.perf_counter()
+    check_output_folder(args.out, "--out")
+    if args.video is not None:
+        from .render import VIDEO_SUFFIXES
+
+        if Path(args.video).suffix.lower() not in VIDEO_SUFFIXES:
+            raise InvalidParameter(f"--video {args.video}: a video is written as "
+                                   f"{', '.join(VIDEO_SUFFIXES)} (H.264).")
+        check_outputs({"--video": args.video})
     results = run_grasp_experiment(
         args.out, trials=args.trials,
         controllers=tuple(args.controller) if args.controller else DEFAULT_CONTROLLERS,
@@ -923,6 +976,7 @@ def _sim_grasp(args: argparse.Namespace) -> int:
 def _sim_loop(args: argparse.Namespace) -> int:
     from .grasp_experiment import measure_loop
 
+    check_outputs({"--json": args.json})
     rows = []
     mode = ("as fast as possible" if args.fast else "paced, spinning" if args.spin
             else "paced")
@@ -941,7 +995,7 @@ def _sim_loop(args: argparse.Namespace) -> int:
                   f"RTF {row['real_time_factor']:5.2f}  ({row['cycles']} cycles, "
                   f"{mode})", flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+        write_text_atomic(args.json, json.dumps(rows, indent=2) + "\n")
     return 0
 
 
@@ -1155,15 +1209,59 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that the files being written are
+    removed on the way out, as on a Ctrl-C."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``qpretarget`` command."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Entry point of the ``qpretarget`` command.
+
+    A Ctrl-C (SIGINT) or a SIGTERM ends it with one line and code 130 or 143; whatever
+    was being written is removed, and the file it would have replaced is unchanged. A
+    closed standard output (``qpretarget ... | head -2``) ends it quietly.
+    """
+    handlers = _handle_interrupts()
     try:
-        return int(args.func(args))
-    except QPRetargetError as error:
-        print(f"qpretarget: error: {error_message(error, parser)}", file=sys.stderr)
-        return 2
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        try:
+            code = int(args.func(args))
+        except QPRetargetError as error:
+            print(f"qpretarget: error: {error_message(error, parser)}", file=sys.stderr)
+            code = 2
+        sys.stdout.flush()  # a closed pipe says so here, inside the try
+        return code
+    except KeyboardInterrupt as interrupt:
+        terminated = isinstance(interrupt, Terminated)
+        print(f"qpretarget: {'terminated' if terminated else 'interrupted'}; no file was "
+              "left half written.", file=sys.stderr)
+        return 143 if terminated else 130
+    except BrokenPipeError:
+        # As Python's documentation of SIGPIPE advises: the rest of the output goes
+        # nowhere, so that the interpreter's last flush does not fail again.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    finally:
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+
+
+def _handle_interrupts() -> dict[int, Any]:
+    """SIGINT as KeyboardInterrupt and SIGTERM as :class:`Terminated` while the command
+    runs (main thread only); the handlers they had before, to put back."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+            signal.SIGTERM: signal.signal(signal.SIGTERM, _terminate)}
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ from typing import Any, TypedDict
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..config import CLIK_PRESETS, CLIKConfig, RetargeterConfig
 from ..exceptions import InputFileNotFound, InvalidParameter
 from ..keypoints import FINGER_CHAINS, FINGER_POINT_INDICES, FINGERS, TIP_POINTS
@@ -929,9 +930,9 @@ def run_paper_evaluation(config: EvalConfig, out: str | Path,
     results["preset"] = preset_comparison(results)
     results["goals"] = evaluate_goals(results)
     results["problems"] = check_results(results)
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default)
-                                      + "\n", encoding="utf-8")
-    (out / "report.md").write_text(format_report(results), encoding="utf-8")
+    write_text_atomic(out / "results.json",
+                      json.dumps(results, indent=2, default=_json_default) + "\n")
+    write_text_atomic(out / "report.md", format_report(results))
     return results
 
 

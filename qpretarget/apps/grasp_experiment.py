@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..exceptions import InvalidParameter
 from ..sim import Scene
 from ..sim.assist import ASSIST_MODES, GraspAssist
@@ -119,8 +120,8 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
         "trials": entries,
     }
     results["table"] = success_table(entries)
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
-    (out / "report.md").write_text(report_markdown(results), encoding="utf-8")
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2) + "\n")
+    write_text_atomic(out / "report.md", report_markdown(results))
     return results
 
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic_files import write_with
+from ..exceptions import InvalidParameter
 from ..metrics import ERROR_SAMPLE_RATE, per_finger_errors, point_errors, sample_indices
 from ..results import RetargetResult
 
@@ -45,6 +47,28 @@ def new_figure(width: float = 8.0, height: float = 4.5):
     return figure, figure.subplots()
 
 
+#: The file formats the figures are written in, by the name's suffix.
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def plot_format(path: str | Path, flag: str | None = None) -> str:
+    """The format (``png``, ``pdf``, ``svg``) a figure at ``path`` is written in.
+
+    Raises:
+        InvalidParameter: Another suffix, or none (named as ``flag`` when given).
+
+    Example:
+        >>> plot_format("errors.png"), plot_format("fig.SVG")
+        ('png', 'svg')
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in PLOT_SUFFIXES:
+        raise InvalidParameter(
+            f"{flag + ' ' if flag else ''}{path}: a figure is written as "
+            f"{', '.join(PLOT_SUFFIXES)}; give a name ending in one of them.")
+    return suffix[1:]
+
+
 def save_figure(figure, path: str | Path) -> Path:
     """Lay out ``figure`` and write it as a PNG at ``path`` (folders made as needed).
 
@@ -56,8 +80,8 @@ def save_figure(figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.tight_layout()
-    figure.savefig(path)
-    return path
+    # The format from the name, given outright: savefig cannot see it in a file object.
+    return write_with(path, lambda stream: figure.savefig(stream, format=plot_format(path)))
 
 
 def plot_point_errors_by_method(results: dict[str, RetargetResult], points: list[int],

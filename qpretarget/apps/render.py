@@ -17,9 +17,12 @@ makes the GL context itself: ``MUJOCO_GL`` when it is set, else EGL when there i
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
 import sys
 import time
+import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +31,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from ..atomic_files import atomic_path
+from ..embedded_model import compile_embedded_model, read_assets_zip
 from ..exceptions import (
     DegeneratePointSet,
     InvalidInputFile,
@@ -36,6 +41,7 @@ from ..exceptions import (
     NonFiniteInput,
     RenderingUnavailable,
 )
+from ..io import check_regular_file
 from ..keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, PALM_INDICES
 from ..registration import umeyama
 from ..results import RetargetResult
@@ -76,6 +82,11 @@ VIDEO_SUFFIXES = (".mp4", ".mkv", ".mov")
 
 #: The OpenGL back-ends of ``MUJOCO_GL`` that need no display.
 HEADLESS_BACKENDS = ("egl", "osmesa")
+
+#: The largest image side rendered [px] (8K; an offscreen buffer of that size already
+#: takes a few hundred MB), the highest video rate [Hz] and the most frames in one call
+#: (about an hour at 30 Hz): larger values are refused before anything is allocated.
+MAX_IMAGE_PX, MAX_FPS, MAX_FRAMES = 8192, 1000.0, 100_000
 
 
 def has_display() -> bool:
@@ -119,6 +130,10 @@ def offscreen_context(width: int, height: int):
         >>> context.free()
     """
     backend = prefer_headless_gl()
+    missing = _missing_gl_library(backend)
+    if missing:
+        raise RenderingUnavailable(f"MuJoCo cannot render offscreen with MUJOCO_GL={backend}: "
+                                   f"{missing}. Use MUJOCO_GL=egl.")
     try:
         if backend == "egl":
             from mujoco.egl import GLContext
@@ -130,12 +145,43 @@ def offscreen_context(width: int, height: int):
         context.make_current()
     except Exception as error:  # each back-end fails in its own way (ImportError, GLError...)
         hint = ("install the EGL library (Debian: apt-get install libegl1) or set "
-                "MUJOCO_GL=osmesa (apt-get install libosmesa6)" if backend in HEADLESS_BACKENDS
-                else "set MUJOCO_GL=egl to render without a window system")
+                "MUJOCO_GL=osmesa (apt-get install libosmesa6)" if backend == "egl"
+                else "set MUJOCO_GL=egl (apt-get install libegl1)")
         raise RenderingUnavailable(
             f"MuJoCo cannot render offscreen with the {backend or 'default (GLFW)'} OpenGL "
             f"back-end: {type(error).__name__}: {error}. To render, {hint}.") from None
     return context
+
+
+def _missing_gl_library(backend: str) -> str | None:
+    """Why ``backend`` cannot start here, when that is known without starting it (which,
+    for these, fails with a stack of errors and warnings from the library's destructor
+    or from GLFW): OSMesa's library not installed, or a window system's back-end without
+    a display. None otherwise."""
+    import ctypes.util
+
+    if backend == "osmesa" and not ctypes.util.find_library("OSMesa"):
+        return "the OSMesa library is not installed (Debian: apt-get install libosmesa6)"
+    if backend in ("", "glfw", "glx") and not has_display():
+        return (f"the {backend or 'default (GLFW)'} back-end needs a display, and there is "
+                "none (DISPLAY and WAYLAND_DISPLAY are not set)")
+    return None
+
+
+def check_image_size(width: int, height: int) -> None:
+    """Refuse an image size outside 1 .. :data:`MAX_IMAGE_PX` on either side.
+
+    Example:
+        >>> try:
+        ...     check_image_size(100_000, 240)
+        ... except InvalidParameter as error:
+        ...     print(error.message_for("--width"))
+        --width 100000: images are at most 8192 px wide and high; give a smaller size.
+    """
+    for name, value in (("width", width), ("height", height)):
+        if not 1 <= value <= MAX_IMAGE_PX:
+            raise InvalidParameter(f"{{option}} {value}: images are at most {MAX_IMAGE_PX} "
+                                   "px wide and high; give a smaller size.", parameter=name)
 
 
 class OffscreenRenderer:
@@ -165,6 +211,7 @@ class OffscreenRenderer:
                  shadows: bool = True):
         if width < 1 or height < 1:
             raise InvalidParameter(f"An image needs a positive size, got {width}x{height}.")
+        check_image_size(width, height)
         self.model, self.width, self.height = model, int(width), int(height)
         visual = model.vis.global_
         visual.offwidth, visual.offheight = (max(visual.offwidth, self.width),
@@ -356,18 +403,28 @@ class Playback:
     def from_result(cls, result: str | Path | RetargetResult) -> Playback:
         """The playback of a retargeting run: an OUT.npz path or a
         :class:`~qpretarget.results.RetargetResult`."""
+        label = "the results"
         if not isinstance(result, RetargetResult):
+            label = str(result)
             result = RetargetResult.load(_existing(result))
-        model = result.compile_model()
+        model = result.compile_model(label)
+        t = _checked_times(result.t, label)
         q = np.asarray(result.q, dtype=float)
+        names = np.asarray(result.joint_names).ravel()
+        if q.ndim != 2 or len(q) != len(t) or q.shape[1] not in (model.nq, len(names)):
+            raise InvalidInputFile(f"{label}: q has shape {q.shape}; a run of {len(t)} steps "
+                                   f"on its model needs ({len(t)}, {len(names)}), a value per "
+                                   "joint_names.")
+        if not np.all(np.isfinite(q)):
+            raise InvalidInputFile(f"{label}: q holds values that are not finite.")
         qpos = (q if q.shape[1:] == (model.nq,)
-                else _qpos_from_joints(model, result.joint_names, q))
-        hpe_t = np.asarray(result.hpe_t, dtype=float)
+                else _qpos_from_joints(model, names, q))
+        hpe_t = _checked_times(result.hpe_t, label, "hpe_t")
         index = np.searchsorted(hpe_t, np.asarray(result.t) + 1e-9, side="right") - 1
         config = result.settings.get("config") or {}
         controller = config.get("controller") or result.settings.get("controller", "")
         title = f"{controller} on {Path(str(result.model)).name}".strip()
-        return cls(model, np.asarray(result.t, dtype=float), qpos,
+        return cls(model, t, qpos,
                    np.asarray(result.keypoints, dtype=float), index,
                    human_frame=np.asarray(result.desired, dtype=float),
                    targets=np.asarray(result.targets, dtype=float), title=title,
@@ -389,12 +446,8 @@ class Playback:
         if missing:
             raise InvalidInputFile(f"{label} is not a simulation trial: it lacks "
                                    f"{', '.join(missing)}.")
-        try:
-            model = mujoco.MjModel.from_xml_string(str(data["model_xml"]),
-                                                   assets=_assets(data))
-        except ValueError as error:
-            raise InvalidInputFile(f"{label}: its model_xml does not compile: {error}") from None
-        t = np.asarray(data["t"], dtype=float)
+        model = compile_embedded_model(data["model_xml"], _assets(data, label), label)
+        t = _checked_times(data["t"], label)
         if "qpos" in data:
             qpos = np.asarray(data["qpos"], dtype=float)
         else:
@@ -420,8 +473,7 @@ class Playback:
         Raises:
             InvalidInputFile: The file is neither a results file nor a trial.
         """
-        with np.load(_existing(path), allow_pickle=False) as data:
-            keys = set(data.files)
+        keys = set(_read_npz(path))
         if {"robot_points", "settings"} <= keys:
             return cls.from_result(path)
         if "model_xml" in keys and ({"qpos", "object_pos", "ctrl"} & keys):
@@ -472,10 +524,18 @@ class Playback:
         """
         if not (fps > 0 and speed > 0):
             raise InvalidParameter(f"fps and speed must be > 0, got {fps} and {speed}.")
+        if fps > MAX_FPS:
+            raise InvalidParameter(f"{{option}} {fps:g}: videos are made at up to {MAX_FPS:g} "
+                                   "frames per second; give a lower rate.", parameter="fps")
         if len(self.t) == 0:
             raise InvalidInputFile("The file holds no states to show.")
-        times = self.t[0] + np.arange(int(np.floor(self.duration * fps / speed + 1e-9)) + 1) \
-            * speed / fps
+        count = math.floor(self.duration * fps / speed + 1e-9) + 1
+        if count > MAX_FRAMES:
+            raise InvalidParameter(
+                f"{{option}} {fps:g} would make {count} frames of {self.duration:g} s of motion "
+                f"at speed {speed:g}; at most {MAX_FRAMES} are made in one go: give a lower "
+                "--fps or a higher --speed.", parameter="fps")
+        times = self.t[0] + np.arange(count) * speed / fps
         return np.searchsorted(self.t, times + 1e-9, side="right") - 1
 
     def focus_points(self, data: mujoco.MjData, k: int) -> np.ndarray:
@@ -490,29 +550,34 @@ class Playback:
 
 
 def _existing(path: str | Path) -> Path:
-    path = Path(path)
-    if not path.is_file():
-        raise InvalidInputFile(f"No such file: {path} (resolved to {path.absolute()}).")
-    return path
+    return check_regular_file(path, "results file or trial")
+
+
+def _checked_times(values: Any, label: str, key: str = "t") -> np.ndarray:
+    """A file's time stamps [s] as floats, refused unless finite and in order."""
+    try:
+        t = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputFile(f"{label}: {key} is not numeric.") from None
+    if t.ndim != 1 or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise InvalidInputFile(f"{label}: {key} must be one finite time [s] per step, in "
+                               "order; it is not.")
+    return t
 
 
 def _read_npz(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
     if isinstance(source, Mapping):
         return dict(source)
-    with np.load(_existing(source), allow_pickle=False) as data:
-        return {key: data[key] for key in data.files}
+    try:
+        with np.load(_existing(source), allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise InvalidInputFile(f"{source} is not a readable .npz archive ({error}).") from None
 
 
-def _assets(data: Mapping[str, Any]) -> dict[str, bytes]:
+def _assets(data: Mapping[str, Any], label: str) -> dict[str, bytes]:
     """The files a trial's ``model_xml`` names (``model_assets``, as in OUT.npz), if any."""
-    import io
-    import zipfile
-
-    archive = np.asarray(data.get("model_assets", np.zeros(0, np.uint8)), dtype=np.uint8)
-    if archive.size == 0:
-        return {}
-    with zipfile.ZipFile(io.BytesIO(archive.tobytes())) as files:
-        return {name: files.read(name) for name in files.namelist()}
+    return read_assets_zip(data.get("model_assets", np.zeros(0, np.uint8)), label)
 
 
 def _qpos_from_joints(model: mujoco.MjModel, joint_names, q: np.ndarray) -> np.ndarray:
@@ -792,11 +857,17 @@ def render_playback(playback: Playback, video_path: str | Path | None = None, *,
                 raise InvalidParameter(f"{{option}} {value}: H.264 video needs an even size; "
                                        "give an even one, or PNG frames (--frames DIR) for "
                                        "any size.", parameter=name)
+    check_image_size(width, height)
     indices = playback.frame_indices(fps, speed)
     shot = plan_shot(playback, indices, camera, keypoints)
     if frames_dir is not None:
         frames_dir = Path(frames_dir)
+        if frames_dir.exists() and not frames_dir.is_dir():
+            raise InvalidParameter(f"{frames_dir} is a file: PNG frames go into a folder "
+                                   "(--frames DIR, made when missing).")
         frames_dir.mkdir(parents=True, exist_ok=True)
+    if video_path is not None:
+        video_path.parent.mkdir(parents=True, exist_ok=True)
     frame_paths: list[Path] = []
     frames = range(len(indices))
     if progress is None or progress:
@@ -809,10 +880,13 @@ def render_playback(playback: Playback, video_path: str | Path | None = None, *,
     render_time, writer = 0.0, None
     if shadows is None:
         shadows = playback.kind == "trial"
-    with OffscreenRenderer(model, width, height, shadows=shadows) as renderer:
+    with OffscreenRenderer(model, width, height, shadows=shadows) as renderer, \
+            contextlib.ExitStack() as video:
         try:
             if video_path is not None:
-                writer = _video_writer(video_path, fps)
+                # Into a temporary file beside it, renamed when the video is complete.
+                writer = _video_writer(video.enter_context(atomic_path(video_path)), fps,
+                                       shown_as=video_path)
             for frame in frames:
                 k = int(indices[frame])
                 data.qpos[:] = playback.qpos[k]
@@ -829,7 +903,8 @@ def render_playback(playback: Playback, video_path: str | Path | None = None, *,
                     writer.append_data(image)
                 if frames_dir is not None:
                     frame_paths.append(frames_dir / f"frame_{frame:05d}.png")
-                    iio.imwrite(frame_paths[-1], image)
+                    with atomic_path(frame_paths[-1]) as temporary:
+                        iio.imwrite(temporary, image)
         finally:
             if writer is not None:
                 writer.close()
@@ -851,11 +926,11 @@ def _drawing(human: np.ndarray | None, playback: Playback, k: int, keypoints: bo
     return draw
 
 
-def _video_writer(path: Path, fps: float):
-    """An imageio writer of H.264 video (ffmpeg from imageio-ffmpeg) at ``fps``."""
+def _video_writer(path: Path, fps: float, shown_as: Path | None = None):
+    """An imageio writer of H.264 video (ffmpeg from imageio-ffmpeg) at ``fps`` into
+    ``path`` (named ``shown_as`` in an error)."""
     import imageio.v2 as imageio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
         # macro_block_size 2: the even sizes checked above are kept as they are (the
         # default, 16, would resize the images and warn).
@@ -864,7 +939,7 @@ def _video_writer(path: Path, fps: float):
                                   ffmpeg_log_level="error")
     except (ImportError, RuntimeError) as error:
         raise RenderingUnavailable(
-            f"Cannot write the video {path}: {error}. Install imageio-ffmpeg "
+            f"Cannot write the video {shown_as or path}: {error}. Install imageio-ffmpeg "
             "(`pip install imageio-ffmpeg`), or write PNG frames (--frames DIR).") from None
 
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_with
 from ..exceptions import InvalidParameter
 from ..preprocess import Preprocessor
 from ..retarget import Retargeter
@@ -320,8 +321,8 @@ def save_trial(result: TrialResult, path: str | Path) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **trial_arrays(result))
-    return path
+    arrays = trial_arrays(result)
+    return write_with(path, lambda stream: np.savez_compressed(stream, **arrays))
 
 
 def load_trial(path: str | Path) -> Mapping[str, Any]:

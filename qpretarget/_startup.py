@@ -1,0 +1,58 @@
+"""Quiet interrupts while the ``qpretarget`` command starts.
+
+Importing the library takes a good part of a second (MuJoCo, mink, the solvers), and a
+Ctrl-C or a SIGTERM in that time would end the command with a ``KeyboardInterrupt``
+traceback from the middle of an import. Nothing has been read or written yet then, so in
+the command's own process (the ``qpretarget`` script, or ``python -m qpretarget``) the two
+signals end it at once, quietly, with the shell's code for them (128 + the signal's
+number), until the command installs its own handlers (:func:`qpretarget.apps.cli.main`).
+In any other process (a user's program importing the library) nothing is changed.
+
+Example:
+    >>> is_the_command(["/usr/bin/python3", "-m", "pytest"], "pytest")
+    False
+    >>> is_the_command(["/usr/bin/python3", "-m", "qpretarget", "demo"], "-m")
+    True
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+__all__ = ["exit_quietly", "is_the_command", "quiet_while_the_command_starts"]
+
+#: The names the command's script has (console scripts on POSIX and Windows).
+COMMAND_NAMES = ("qpretarget", "qpretarget.exe", "qpretarget-script.py")
+
+
+def is_the_command(orig_argv: Sequence[str], argv0: str) -> bool:
+    """True when the interpreter was started as the ``qpretarget`` command: its script
+    (``argv0``, ``sys.argv[0]``) or ``python -m qpretarget`` (``orig_argv``)."""
+    if os.path.basename(argv0) in COMMAND_NAMES:
+        return True
+    arguments = list(orig_argv)
+    return "-m" in arguments[1:] and arguments[arguments.index("-m") + 1:][:1] == [
+        "qpretarget"]
+
+
+def exit_quietly(signum: int, frame: object) -> None:
+    """A signal handler: end the process now, with code 128 + ``signum``, and no output."""
+    os._exit(128 + signum)
+
+
+def quiet_while_the_command_starts() -> None:
+    """In the command's process, make SIGINT and SIGTERM end it quietly (see the module
+    docstring); elsewhere, do nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if not is_the_command(getattr(sys, "orig_argv", []), sys.argv[0] if sys.argv else ""):
+        return
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, exit_quietly)
+
+
+quiet_while_the_command_starts()
