@@ -27,7 +27,7 @@ Example:
     ...     compile_embedded_model('<mujoco><include file="/etc/x.xml"/></mujoco>', {},
     ...                            "out.npz")
     ... except InvalidInputFile as error:
-    ...     print(str(error)[:66])
+    ...     print(str(error).split(";")[0])
     out.npz: its model_xml includes another file (<include file="/etc/x.xml">)
 """
 

@@ -511,7 +511,7 @@ def check_regular_file(path: str | Path, what: str = "file") -> Path:
         ...     check_regular_file(fifo, "results file")
         ... except InvalidInputFile as error:
         ...     print(str(error).split(":")[1].strip())
-        it is a FIFO (a named pipe), not a regular file; give a results file
+        it is a FIFO (a named pipe), not a regular file; give a results file.
     """
     import stat
 

@@ -574,6 +574,8 @@ def _bench_robust(args: argparse.Namespace) -> int:
         raise InvalidParameter(f"{', '.join(stream_only)}: options of `qpretarget bench "
                                "stream`, not of `bench robust`.")
     check_outputs({"--json": args.json})
+    if args.interrupts is not None:
+        return _bench_interrupts(args)
     model = args.model or DEFAULT_MODEL
     started = time.perf_counter()
     if args.soak is not None:
@@ -620,6 +622,22 @@ def _bench_robust(args: argparse.Namespace) -> int:
         print("--check: " + "; ".join(found), file=sys.stderr)
         return 1
     return 0
+
+
+def _bench_interrupts(args: argparse.Namespace) -> int:
+    """``bench robust --interrupts N``: exit 1 on any fault, whatever ``--check`` says."""
+    from .bench import write_json
+    from .fuzz_interrupts import format_interrupts, interrupt_faults, interrupt_runs
+
+    print(f"qpretarget bench robust --interrupts {args.interrupts}: `qpretarget retarget` "
+          f"over an existing OUT.npz and --json, sent SIGINT or SIGTERM at random moments "
+          f"(seed {args.seed})", flush=True)
+    report = interrupt_runs(args.interrupts, seed=args.seed, progress=not args.quiet_runs)
+    print(format_interrupts(report), end="")
+    print(f"wall time {report['wall_s']:.1f} s")
+    if args.json:
+        print(f"wrote {write_json(report, args.json)}")
+    return 1 if interrupt_faults(report) else 0
 
 
 def _eval_paper(args: argparse.Namespace) -> int:
@@ -1103,6 +1121,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "time-stamp case raises an error that is not qpretarget's own")
     robust.add_argument("--json", default=argparse.SUPPRESS,
                         help="write the report as JSON (default: none)")
+    robust.add_argument("--interrupts", type=_positive_int, default=None, metavar="N",
+                        help="instead: run `qpretarget retarget` N times over existing "
+                        "outputs, each sent SIGINT or SIGTERM at a random moment (--seed), "
+                        "and check that each output is the old one or a complete new one, "
+                        "with no traceback and no file left behind; exit 1 on any fault "
+                        "(default: no interrupts)")
+    robust.add_argument("--quiet-runs", action="store_true",
+                        help="with --interrupts: no line per run on stderr")
     robust.set_defaults(func=_bench_robust)
 
     evaluate = sub.add_parser("eval", help="evaluations: the paper's experiments")

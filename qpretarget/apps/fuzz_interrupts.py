@@ -1,0 +1,237 @@
+"""Interrupts at random moments of a ``qpretarget retarget`` run over existing outputs.
+
+``qpretarget bench robust --interrupts N`` runs the command as a user would, as a
+process of its own, over a results file and a JSON summary that are already there, and
+sends it SIGINT or SIGTERM at a seeded random moment (half of them anywhere in the run,
+half in its last quarter, where the files are written). After each run it checks what a
+user would find:
+
+* each output is the file that was there before, byte for byte, or the new one complete
+  (it loads, and holds this run's setting); never missing, never a part;
+* no temporary file is left in the folder;
+* nothing on stderr looks like a traceback, and the exit code is 0 (the run ended first),
+  130 (SIGINT) or 143 (SIGTERM).
+
+Example:
+    >>> report = interrupt_runs(0)  # no run: nothing to check
+    >>> report["runs"], interrupt_faults(report)
+    (0, [])
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..atomic_files import is_temporary
+
+__all__ = ["format_interrupts", "interrupt_faults", "interrupt_runs"]
+
+#: The exit codes of a run that ended by itself, by SIGINT and by SIGTERM (the shell's
+#: 128 + N, or ended by the signal itself, -N).
+EXPECTED_CODES = {0: "finished", 130: "SIGINT", 143: "SIGTERM", -2: "SIGINT",
+                  -15: "SIGTERM"}
+
+#: The input's length [s] and rate [Hz]: a run of a second or two on a free core.
+INPUT_SECONDS, INPUT_RATE = 4.0, 30.0
+
+
+def _digest(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except FileNotFoundError:
+        return None
+
+
+def _make_input(folder: Path) -> Path:
+    from ..io import KeypointSequence, write_keypoints
+    from ..synth import sample_hpe, slow_trajectory
+
+    t, frames = sample_hpe(slow_trajectory(duration=INPUT_SECONDS), rate=INPUT_RATE, seed=0)
+    return write_keypoints(folder / "in.npz", KeypointSequence(t, frames))
+
+
+def _results_of_run(path: Path, alpha: float) -> str | None:
+    """None when ``path`` is a complete results file of the run with ``alpha``; else what
+    is wrong with it."""
+    from ..results import RetargetResult
+
+    try:
+        result = RetargetResult.load(path)
+    except Exception as error:  # any failure to load is the fault being counted
+        return f"does not load ({type(error).__name__}: {error})"
+    config = result.settings.get("config") or {}
+    if not np.isclose(config.get("alpha", np.nan), alpha):
+        return f"holds alpha {config.get('alpha')}, not this run's {alpha}"
+    if not (len(result.t) > 0 and result.q.shape == (len(result.t), len(result.joint_names))):
+        return "is incomplete (no steps, or q of the wrong shape)"
+    return None
+
+
+def _summary_of_run(path: Path) -> str | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:
+        return f"does not load ({type(error).__name__}: {error})"
+    return None if isinstance(data, dict) and "controller" in data else "is incomplete"
+
+
+def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
+                   command: Sequence[str] | None = None, progress: bool = False
+                   ) -> dict[str, Any]:
+    """Run ``qpretarget retarget`` over existing outputs until ``count`` runs were sent
+    SIGINT or SIGTERM at a random moment (seeded) while they ran, and count what each run
+    left behind (a run that ends before its moment counts too, as ``finished_first``).
+
+    The moments are drawn over the median time of the runs that ended by themselves.
+
+    Args:
+        count: The number of runs interrupted.
+        seed: Seed of the signals, the moments and the runs' ``--alpha``.
+        folder: Where the input and the outputs are (default: a new temporary folder).
+        command: The command to run (default: this interpreter's ``-m qpretarget``).
+        progress: A line per run on stderr.
+
+    Returns:
+        The counts (``runs``, ``sigint``, ``sigterm``, ``finished_first``, ``kept``,
+        ``replaced``, ``tracebacks``, ``corrupted``, ``lost``, ``leftovers``,
+        ``bad_exit``), ``faults`` (a line per fault) and ``wall_s``.
+    """
+    started = time.perf_counter()
+    report: dict[str, Any] = {key: 0 for key in (
+        "runs", "sigint", "sigterm", "finished_first", "kept", "replaced", "tracebacks",
+        "corrupted", "lost", "leftovers", "bad_exit")}
+    report.update(faults=[], seed=seed, run_s=0.0)
+    if count <= 0:
+        report["wall_s"] = time.perf_counter() - started
+        return report
+    folder = Path(folder) if folder is not None else Path(tempfile.mkdtemp(prefix="qpr-int-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    source = _make_input(folder)
+    out, summary = folder / "out.npz", folder / "out.json"
+    command = list(command) if command is not None else [sys.executable, "-m", "qpretarget"]
+    environment = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+
+    def launch(alpha: float) -> subprocess.Popen:
+        return subprocess.Popen(
+            [*command, "retarget", str(source), "-o", str(out), "--json", str(summary),
+             "--quiet", "--alpha", repr(alpha)],
+            cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=environment)
+
+    # A whole run first: the outputs to interrupt over, and how long a run takes.
+    tick = time.perf_counter()
+    first = launch(0.5)
+    _, error = first.communicate(timeout=600)
+    if first.returncode != 0:
+        raise RuntimeError(f"the first, uninterrupted run failed: {error.decode()[-500:]}")
+    durations = [time.perf_counter() - tick]
+    expected = {source.name, out.name, summary.name}
+    rng = np.random.default_rng(seed)
+    index = 0
+    while report["sigint"] + report["sigterm"] < count and index < 3 * count:
+        index += 1
+        run_s = float(np.median(durations))
+        number = signal.SIGINT if rng.random() < 0.5 else signal.SIGTERM
+        late = rng.random() < 0.5
+        delay = float(rng.uniform(0.7, 1.0) if late else rng.uniform(0.0, 1.0)) * run_s
+        alpha = round(float(rng.uniform(0.1, 0.9)), 6)
+        before = {path: _digest(path) for path in (out, summary)}
+        tick = time.perf_counter()
+        process = launch(alpha)
+        time.sleep(delay)
+        sent = process.poll() is None
+        if sent:
+            process.send_signal(number)
+        _, error_bytes = process.communicate(timeout=600)
+        if not sent:
+            durations.append(time.perf_counter() - tick)
+        stderr = error_bytes.decode(errors="replace")
+        report["runs"] += 1
+        report["sigint" if number == signal.SIGINT else "sigterm"] += int(sent)
+        report["finished_first"] += int(not sent)
+        label = (f"run {index} ({'SIGINT' if number == signal.SIGINT else 'SIGTERM'} at "
+                 f"{delay:.2f} s{'' if sent else ', after the end'})")
+        faults = []
+        if "Traceback" in stderr or "Exception ignored" in stderr:
+            report["tracebacks"] += 1
+            faults.append("a traceback on stderr: " + stderr.strip().splitlines()[-1])
+        if process.returncode not in EXPECTED_CODES:
+            report["bad_exit"] += 1
+            faults.append(f"exit code {process.returncode}")
+        for path, check in ((out, lambda p: _results_of_run(p, alpha)),
+                            (summary, _summary_of_run)):
+            now = _digest(path)
+            if now is None:
+                report["lost"] += 1
+                faults.append(f"{path.name} is gone")
+            elif now == before[path]:
+                report["kept"] += 1
+            elif (problem := check(path)) is None:
+                report["replaced"] += 1
+            else:
+                report["corrupted"] += 1
+                faults.append(f"{path.name} {problem}")
+        left = sorted(p.name for p in folder.iterdir() if p.name not in expected
+                      and p.name != "MUJOCO_LOG.TXT")
+        if left:
+            report["leftovers"] += 1
+            faults.append(f"left behind: {', '.join(left)}"
+                          + (" (temporary files)" if all(is_temporary(n) for n in left)
+                             else ""))
+            for name in left:
+                (folder / name).unlink(missing_ok=True)
+        if faults:
+            report["faults"].append(f"{label}: {'; '.join(faults)}")
+            # A lost or broken output is written again, so the next run starts over
+            # whole ones.
+            if _results_of_run(out, alpha) and _digest(out) != before[out] or \
+                    _summary_of_run(summary):
+                launch(alpha).communicate(timeout=600)
+        if progress:
+            print(f"{label}: exit {process.returncode}"
+                  + (f"; {'; '.join(faults)}" if faults else ""), file=sys.stderr, flush=True)
+    report["run_s"] = float(np.median(durations))
+    report["wall_s"] = time.perf_counter() - started
+    return report
+
+
+def interrupt_faults(report: dict[str, Any]) -> list[str]:
+    """The faults of an :func:`interrupt_runs` report (empty: none).
+
+    Example:
+        >>> interrupt_faults({"faults": ["run 3: out.npz is gone"]})
+        ['run 3: out.npz is gone']
+    """
+    return list(report["faults"])
+
+
+def format_interrupts(report: dict[str, Any]) -> str:
+    """The counts of an :func:`interrupt_runs` report, a few lines.
+
+    Example:
+        >>> print(format_interrupts(interrupt_runs(0)))  # doctest: +ELLIPSIS
+        runs 0: SIGINT sent 0, SIGTERM sent 0, finished before the signal 0 ...
+    """
+    lines = [
+        f"runs {report['runs']}: SIGINT sent {report['sigint']}, SIGTERM sent "
+        f"{report['sigterm']}, finished before the signal {report['finished_first']} "
+        f"(an uninterrupted run takes {report['run_s']:.2f} s, median)",
+        f"outputs (out.npz and out.json after each run): kept whole {report['kept']}, "
+        f"replaced by a complete new one {report['replaced']}, corrupted "
+        f"{report['corrupted']}, lost {report['lost']}",
+        f"tracebacks {report['tracebacks']}, runs leaving files behind "
+        f"{report['leftovers']}, unexpected exit codes {report['bad_exit']}",
+    ]
+    lines += [f"  fault: {fault}" for fault in report["faults"]]
+    return "\n".join(lines) + "\n"
