@@ -169,7 +169,7 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
         if process.returncode not in EXPECTED_CODES:
             report["bad_exit"] += 1
             faults.append(f"exit code {process.returncode}")
-        for path, check in ((out, lambda p: _results_of_run(p, alpha)),
+        for path, check in ((out, lambda p, alpha=alpha: _results_of_run(p, alpha)),
                             (summary, _summary_of_run)):
             now = _digest(path)
             if now is None:
