@@ -240,4 +240,5 @@ def compile_embedded_model(xml: Any, assets: Mapping[str, bytes], label: str):
     try:
         return mujoco.MjModel.from_xml_string(text, assets=dict(assets))
     except ValueError as error:
-        raise InvalidInputFile(f"{label}: its model_xml does not compile: {error}") from None
+        reason = " ".join(str(error).split())  # MuJoCo's message spans lines
+        raise InvalidInputFile(f"{label}: its model_xml does not compile: {reason}") from None
