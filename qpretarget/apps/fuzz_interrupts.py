@@ -2,9 +2,9 @@
 
 ``qpretarget bench robust --interrupts N`` runs the command as a user would, as a
 process of its own, over a results file and a JSON summary that are already there, and
-sends it SIGINT or SIGTERM at a seeded random moment (half of them anywhere in the run,
-half in its last quarter, where the files are written). After each run it checks what a
-user would find:
+sends it SIGINT or SIGTERM at a seeded random moment (a third of them anywhere in the
+run, a third in its last 30 %, a third about the moment its outputs are written). After
+each run it checks what a user would find:
 
 * each output is the file that was there before, byte for byte, or the new one complete
   (it loads, and holds this run's setting); never missing, never a part;
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -43,8 +44,9 @@ __all__ = ["format_interrupts", "interrupt_faults", "interrupt_runs"]
 EXPECTED_CODES = {0: "finished", 130: "SIGINT", 143: "SIGTERM", -2: "SIGINT",
                   -15: "SIGTERM"}
 
-#: The input's length [s] and rate [Hz]: a run of a second or two on a free core.
-INPUT_SECONDS, INPUT_RATE = 4.0, 30.0
+#: The input's length [s] and rate [Hz]: a run of about two seconds on a free core, of
+#: which about 0.1 s writes a results file of about 0.6 MB.
+INPUT_SECONDS, INPUT_RATE = 10.0, 30.0
 
 
 def _digest(path: Path) -> str | None:
@@ -99,7 +101,8 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
     Args:
         count: The number of runs interrupted.
         seed: Seed of the signals, the moments and the runs' ``--alpha``.
-        folder: Where the input and the outputs are (default: a new temporary folder).
+        folder: Where the input and the outputs are (default: a temporary folder, removed
+            at the end).
         command: The command to run (default: this interpreter's ``-m qpretarget``).
         progress: A line per run on stderr.
 
@@ -110,13 +113,16 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
     """
     started = time.perf_counter()
     report: dict[str, Any] = {key: 0 for key in (
-        "runs", "sigint", "sigterm", "finished_first", "kept", "replaced", "tracebacks",
-        "corrupted", "lost", "leftovers", "bad_exit")}
+        "runs", "sigint", "sigterm", "finished_first", "mid_write", "kept", "replaced",
+        "tracebacks", "corrupted", "lost", "leftovers", "bad_exit")}
     report.update(faults=[], seed=seed, run_s=0.0)
     if count <= 0:
         report["wall_s"] = time.perf_counter() - started
         return report
-    folder = Path(folder) if folder is not None else Path(tempfile.mkdtemp(prefix="qpr-int-"))
+    if folder is None:
+        with tempfile.TemporaryDirectory(prefix="qpretarget-interrupts-") as scratch:
+            return interrupt_runs(count, seed, scratch, command, progress)
+    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     source = _make_input(folder)
     out, summary = folder / "out.npz", folder / "out.json"
@@ -129,9 +135,24 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
              "--quiet", "--alpha", repr(alpha)],
             cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=environment)
 
-    # A whole run first: the outputs to interrupt over, and how long a run takes.
+    def writing() -> bool:
+        return any(is_temporary(path) for path in folder.iterdir())
+
+    def watch(process: subprocess.Popen, until: float) -> float | None:
+        """Wait until ``until`` [s after the launch] or the end of ``process``; the first
+        moment a temporary file was seen (None: not seen)."""
+        seen = None
+        while (now := time.perf_counter() - tick) < until and process.poll() is None:
+            if seen is None and writing():
+                seen = now
+            time.sleep(0.002)
+        return seen
+
+    # A whole run first: the outputs to interrupt over, how long a run takes, and when
+    # it starts writing them.
     tick = time.perf_counter()
     first = launch(0.5)
+    write_times = [t for t in [watch(first, math.inf)] if t is not None]
     _, error = first.communicate(timeout=600)
     if first.returncode != 0:
         raise RuntimeError(f"the first, uninterrupted run failed: {error.decode()[-500:]}")
@@ -143,25 +164,38 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
         index += 1
         run_s = float(np.median(durations))
         number = signal.SIGINT if rng.random() < 0.5 else signal.SIGTERM
-        late = rng.random() < 0.5
-        delay = float(rng.uniform(0.7, 1.0) if late else rng.uniform(0.0, 1.0)) * run_s
+        # A third anywhere in the run, a third in its last 30 %, a third about the moment
+        # the outputs are written (as seen in the runs that were not interrupted).
+        mode = rng.integers(3)
+        if mode == 2 and write_times:
+            delay = float(np.median(write_times)) + float(rng.uniform(-0.02, 0.03))
+        else:
+            delay = float(rng.uniform(0.7, 1.0) if mode == 1 else rng.uniform(0.0, 1.0)) \
+                * run_s
         alpha = round(float(rng.uniform(0.1, 0.9)), 6)
         before = {path: _digest(path) for path in (out, summary)}
         tick = time.perf_counter()
         process = launch(alpha)
-        time.sleep(delay)
+        seen = watch(process, delay)
         sent = process.poll() is None
+        mid_write = sent and writing()
         if sent:
             process.send_signal(number)
+        else:
+            seen = watch(process, math.inf) if seen is None else seen
         _, error_bytes = process.communicate(timeout=600)
         if not sent:
             durations.append(time.perf_counter() - tick)
+            if seen is not None:
+                write_times.append(seen)
         stderr = error_bytes.decode(errors="replace")
         report["runs"] += 1
         report["sigint" if number == signal.SIGINT else "sigterm"] += int(sent)
         report["finished_first"] += int(not sent)
+        report["mid_write"] += int(mid_write)
         label = (f"run {index} ({'SIGINT' if number == signal.SIGINT else 'SIGTERM'} at "
-                 f"{delay:.2f} s{'' if sent else ', after the end'})")
+                 f"{delay:.2f} s{'' if sent else ', after the end'}"
+                 f"{', while a temporary file was there' if mid_write else ''})")
         faults = []
         if "Traceback" in stderr or "Exception ignored" in stderr:
             report["tracebacks"] += 1
@@ -226,7 +260,8 @@ def format_interrupts(report: dict[str, Any]) -> str:
     lines = [
         f"runs {report['runs']}: SIGINT sent {report['sigint']}, SIGTERM sent "
         f"{report['sigterm']}, finished before the signal {report['finished_first']} "
-        f"(an uninterrupted run takes {report['run_s']:.2f} s, median)",
+        f"(an uninterrupted run takes {report['run_s']:.2f} s, median); signals sent while "
+        f"a temporary file was being written {report['mid_write']}",
         f"outputs (out.npz and out.json after each run): kept whole {report['kept']}, "
         f"replaced by a complete new one {report['replaced']}, corrupted "
         f"{report['corrupted']}, lost {report['lost']}",
