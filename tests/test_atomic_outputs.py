@@ -389,3 +389,34 @@ def test_the_interrupt_harness_sees_a_broken_output_a_traceback_and_a_leftover(t
     faults = " ".join(interrupt_faults(report))
     assert report["corrupted"] == 1 and report["leftovers"] == 1, faults
     assert report["tracebacks"] == 1
+
+
+@pytest.mark.parametrize("number, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_while_the_command_starts_ends_it_quietly(tmp_path, number, code):
+    # The library's imports take most of a second: a signal 0.3 s in falls among them,
+    # before the command's own handlers; without the start-up handlers a SIGINT there
+    # is a KeyboardInterrupt traceback from the middle of an import.
+    import time
+
+    process = subprocess.Popen([sys.executable, "-X", "importtime", "-m", "qpretarget",
+                                "models"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               cwd=tmp_path, env=_environment())
+    time.sleep(0.3)
+    process.send_signal(number)
+    _, err = process.communicate(timeout=120)
+    imports = [line for line in err.decode().splitlines() if line.startswith("import time:")]
+    assert not any("qpretarget.apps.cli" in line for line in imports), \
+        "the signal came after the imports: this machine is too fast for the test"
+    other = [line for line in err.decode().splitlines() if not line.startswith("import time:")]
+    assert process.returncode == code and other == [], err.decode()[-2000:]
+
+
+def test_the_start_up_handlers_are_only_for_the_command():
+    from qpretarget._startup import is_the_command
+
+    assert is_the_command(["python", "-m", "qpretarget", "demo"], "-m")
+    assert is_the_command(["python", "/venv/bin/qpretarget", "demo"], "/venv/bin/qpretarget")
+    assert not is_the_command(["python", "-m", "pytest", "-m", "qpretarget"], "-m")
+    assert not is_the_command(["python", "script.py"], "script.py")
+    # This test process is not the command: its Ctrl-C is still Python's.
+    assert signal.getsignal(signal.SIGINT) is not __import__("qpretarget")._startup.exit_quietly

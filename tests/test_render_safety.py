@@ -320,3 +320,48 @@ def test_mujoco_gl_osmesa_without_osmesa_says_to_use_egl(tmp_path, result_file):
     lines = process.stderr.strip().splitlines()
     assert len(lines) == 1 and "MUJOCO_GL=egl" in lines[0] and "OSMesa" in lines[0], \
         process.stderr
+
+
+# --- videos and frames are written whole --------------------------------------------------
+
+
+def _gl_reason() -> str | None:
+    from qpretarget.apps.render import offscreen_context
+    from qpretarget.exceptions import RenderingUnavailable
+
+    try:
+        offscreen_context(8, 8).free()
+    except RenderingUnavailable as error:
+        return str(error)
+    return None
+
+
+@pytest.mark.skipif(_gl_reason() is not None, reason=f"no offscreen OpenGL: {_gl_reason()}")
+def test_an_interrupted_render_keeps_the_previous_video_and_frames(tmp_path, result_file,
+                                                                   monkeypatch):
+    from qpretarget.apps import render
+
+    video, frames = tmp_path / "run.mp4", tmp_path / "frames"
+    report = render.render_result(result_file, video, frames_dir=frames, width=32,
+                                  height=24, fps=10)
+    assert report.frames > 3
+    before = {path.name: path.read_bytes() for path in [video, *frames.iterdir()]}
+    real, calls = render.OffscreenRenderer.render, []
+
+    def interrupted(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs) // 2  # darker: a new file, if one were kept
+
+    monkeypatch.setattr(render.OffscreenRenderer, "render", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        render.render_result(result_file, video, frames_dir=frames, width=32, height=24,
+                             fps=10)
+    assert video.read_bytes() == before["run.mp4"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames", "out.npz", "run.mp4"]
+    after = {path.name: path.read_bytes() for path in frames.iterdir()}
+    assert after.keys() == before.keys() - {"run.mp4"}  # no temporary among the frames
+    # The frames before the interrupt are new and whole, the others the old ones.
+    changed = [name for name in sorted(after) if after[name] != before[name]]
+    assert changed == ["frame_00000.png", "frame_00001.png"]
