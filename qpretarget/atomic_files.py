@@ -103,6 +103,13 @@ def _new_file_mode(target: Path) -> int:
         return 0o666 & ~mask
 
 
+def _read_only_file_system(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (AttributeError, OSError):  # no statvfs (Windows): the probe below tells
+        return False
+
+
 def _temporary_name(target: Path) -> Path:
     return target.with_name(f".{target.stem}.{secrets.token_hex(4)}{TEMPORARY_MARK}"
                             f"{target.suffix}")
@@ -203,6 +210,9 @@ def check_writable(path: str | Path) -> Path:
     if target.is_dir():
         raise OutputNotWritable(f"{target} is a folder; give a file name (in that folder, "
                                 "say).")
+    if folder.is_dir() and _read_only_file_system(folder):
+        raise OutputNotWritable(f"{target} cannot be written: {folder} is on a read-only file "
+                                "system; give a name on another one.")
     if target.exists() or target.is_symlink():
         if not target.is_file():
             raise OutputNotWritable(f"{target} is not a regular file (a device, a FIFO or a "

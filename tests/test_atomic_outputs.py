@@ -420,3 +420,12 @@ def test_the_start_up_handlers_are_only_for_the_command():
     assert not is_the_command(["python", "script.py"], "script.py")
     # This test process is not the command: its Ctrl-C is still Python's.
     assert signal.getsignal(signal.SIGINT) is not __import__("qpretarget")._startup.exit_quietly
+
+
+def test_a_read_only_file_system_is_named_as_such(tmp_path, capsys, keypoint_file, no_run,
+                                                  monkeypatch):
+    import qpretarget.atomic_files as atomic_files
+
+    monkeypatch.setattr(atomic_files, "_read_only_file_system", lambda folder: True)
+    code = main(["retarget", str(keypoint_file), "-o", str(tmp_path / "out.npz")])
+    _one_line_error(code, capsys.readouterr().err, "-o/--output", "read-only file system")
