@@ -49,6 +49,7 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "check_writable",
+    "deferred_signals",
     "is_temporary",
     "write_bytes_atomic",
     "write_text_atomic",
@@ -78,8 +79,15 @@ def is_temporary(path: str | Path) -> bool:
 
 
 @contextlib.contextmanager
-def _signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back in this thread (they are delivered on leaving)."""
+def deferred_signals() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back in this thread while the block runs; one that came
+    meanwhile is delivered on leaving it (only in the main thread of a POSIX system,
+    where Python handles signals; elsewhere nothing is held).
+
+    Example:
+        >>> with deferred_signals():
+        ...     pass  # make a file and note that it must be removed, in one step
+    """
     if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not \
             threading.main_thread():
         yield
@@ -149,7 +157,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     target = Path(path)
     check_writable(target)
     mode = _new_file_mode(target)
-    with _signals_deferred():
+    with deferred_signals():
         try:
             temporary = _reserve_temporary(target)
         except OSError as error:
@@ -159,10 +167,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with open(temporary, "rb+") as stream:
             os.fsync(stream.fileno())
         os.chmod(temporary, mode)
-        with _signals_deferred():
+        with deferred_signals():
             os.replace(temporary, target)
     except BaseException as error:
-        with _signals_deferred():
+        with deferred_signals():
             with contextlib.suppress(OSError):
                 os.unlink(temporary)
         if isinstance(error, OSError) and not isinstance(error, OutputNotWritable):
@@ -225,7 +233,7 @@ def check_writable(path: str | Path) -> Path:
             f"{target}: the folder {folder} does not exist" + (
                 "" if not folder.exists() else " (it is a file)") + "; create it first, or "
             "give a name in a folder that exists.")
-    with _signals_deferred():
+    with deferred_signals():
         try:
             os.unlink(_reserve_temporary(target))
         except OSError as error:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..atomic_files import write_text_atomic
+from ..atomic_files import deferred_signals, write_text_atomic
 from ..exceptions import (
     InvalidInputFile,
     InvalidKeypoints,
@@ -1251,8 +1251,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     was being written is removed, and the file it would have replaced is unchanged. A
     closed standard output (``qpretarget ... | head -2``) ends it quietly.
     """
-    handlers = _handle_interrupts()
+    handlers: dict[int, Any] = {}
     try:
+        # Held back while the handlers change, so that a signal coming meanwhile is
+        # handled inside this try, by the new handlers.
+        with deferred_signals():
+            handlers = _handle_interrupts()
         parser = build_parser()
         args = parser.parse_args(argv)
         try:

@@ -44,6 +44,9 @@ __all__ = ["format_interrupts", "interrupt_faults", "interrupt_runs"]
 EXPECTED_CODES = {0: "finished", 130: "SIGINT", 143: "SIGTERM", -2: "SIGINT",
                   -15: "SIGTERM"}
 
+#: The uninterrupted runs that measure a run's time before the interrupted ones.
+CALIBRATION_RUNS = 3
+
 #: The input's length [s] and rate [Hz]: a run of about two seconds on a free core, of
 #: which about 0.1 s writes a results file of about 0.6 MB.
 INPUT_SECONDS, INPUT_RATE = 10.0, 30.0
@@ -148,15 +151,17 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
             time.sleep(0.002)
         return seen
 
-    # A whole run first: the outputs to interrupt over, how long a run takes, and when
-    # it starts writing them.
-    tick = time.perf_counter()
-    first = launch(0.5)
-    write_times = [t for t in [watch(first, math.inf)] if t is not None]
-    _, error = first.communicate(timeout=600)
-    if first.returncode != 0:
-        raise RuntimeError(f"the first, uninterrupted run failed: {error.decode()[-500:]}")
-    durations = [time.perf_counter() - tick]
+    # Whole runs first: the outputs to interrupt over, how long a run takes, and when it
+    # starts writing them.
+    durations, write_times = [], []
+    for _ in range(CALIBRATION_RUNS):
+        tick = time.perf_counter()
+        first = launch(0.5)
+        write_times += [t for t in [watch(first, math.inf)] if t is not None]
+        _, error = first.communicate(timeout=600)
+        if first.returncode != 0:
+            raise RuntimeError(f"an uninterrupted run failed: {error.decode()[-500:]}")
+        durations.append(time.perf_counter() - tick)
     expected = {source.name, out.name, summary.name}
     rng = np.random.default_rng(seed)
     index = 0
@@ -170,7 +175,9 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
         if mode == 2 and write_times:
             delay = float(np.median(write_times)) + float(rng.uniform(-0.02, 0.03))
         else:
-            delay = float(rng.uniform(0.7, 1.0) if mode == 1 else rng.uniform(0.0, 1.0)) \
+            # A little past the typical end too: some runs end first, and keep the
+            # typical time up to date.
+            delay = float(rng.uniform(0.7, 1.1) if mode == 1 else rng.uniform(0.0, 1.1)) \
                 * run_s
         alpha = round(float(rng.uniform(0.1, 0.9)), 6)
         before = {path: _digest(path) for path in (out, summary)}
