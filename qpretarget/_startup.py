@@ -17,11 +17,15 @@ Example:
 
 from __future__ import annotations
 
+# Few and cheap imports (os and sys are loaded already): the shorter the time before the
+# handlers are in place, the better. Not threading, which takes a few ms.
 import os
 import signal
 import sys
-import threading
-from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
 
 __all__ = ["exit_quietly", "is_the_command", "quiet_while_the_command_starts"]
 
@@ -47,12 +51,13 @@ def exit_quietly(signum: int, frame: object) -> None:
 def quiet_while_the_command_starts() -> None:
     """In the command's process, make SIGINT and SIGTERM end it quietly (see the module
     docstring); elsewhere, do nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        return
     if not is_the_command(getattr(sys, "orig_argv", []), sys.argv[0] if sys.argv else ""):
         return
-    for number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(number, exit_quietly)
+    try:
+        for number in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(number, exit_quietly)
+    except ValueError:  # not the main thread (the library imported from another thread)
+        pass
 
 
 quiet_while_the_command_starts()

@@ -382,7 +382,8 @@ def test_the_interrupt_harness_sees_a_broken_output_a_traceback_and_a_leftover(t
         "out = args[args.index('-o') + 1]\n"
         "open(out, 'wb').write(b'PK half')\n"
         "open(out + '.partial', 'wb').write(b'')\n"
-        "print('Traceback (most recent call last):', file=sys.stderr, flush=True)\n"
+        "print('Traceback (most recent call last):\\n  File \"/x/qpretarget/io.py\", line 1'"
+        ", file=sys.stderr, flush=True)\n"
         "time.sleep(30)\n")
     report = interrupt_runs(1, seed=0, folder=tmp_path / "runs",
                             command=[sys.executable, str(script)])

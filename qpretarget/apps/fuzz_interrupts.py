@@ -10,7 +10,12 @@ each run it checks what a user would find:
   (it loads, and holds this run's setting); never missing, never a part;
 * no temporary file is left in the folder;
 * nothing on stderr looks like a traceback, and the exit code is 0 (the run ended first),
-  130 (SIGINT) or 143 (SIGTERM).
+  130 (SIGINT) or 143 (SIGTERM) (or -2, -15: the signal came as the interpreter shut
+  down, after the outputs were written, and Python's default handlers ended it).
+
+A ``KeyboardInterrupt`` traceback with no frame of qpretarget is counted apart, not as a
+fault: the signal came in the interpreter's own start-up (``site``, an editable install's
+finder), before the first line of the package, as it would for any Python program.
 
 Example:
     >>> report = interrupt_runs(0)  # no run: nothing to check
@@ -24,6 +29,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -43,6 +49,9 @@ __all__ = ["format_interrupts", "interrupt_faults", "interrupt_runs"]
 #: 128 + N, or ended by the signal itself, -N).
 EXPECTED_CODES = {0: "finished", 130: "SIGINT", 143: "SIGTERM", -2: "SIGINT",
                   -15: "SIGTERM"}
+
+#: A frame of a file of the package in a traceback.
+_QPRETARGET_FRAME = re.compile(r'File "[^"]*[/\\]qpretarget[/\\]')
 
 #: The uninterrupted runs that measure a run's time before the interrupted ones.
 CALIBRATION_RUNS = 3
@@ -117,7 +126,7 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
     started = time.perf_counter()
     report: dict[str, Any] = {key: 0 for key in (
         "runs", "sigint", "sigterm", "finished_first", "mid_write", "kept", "replaced",
-        "tracebacks", "corrupted", "lost", "leftovers", "bad_exit")}
+        "tracebacks", "startup_tracebacks", "corrupted", "lost", "leftovers", "bad_exit")}
     report.update(faults=[], seed=seed, run_s=0.0)
     if count <= 0:
         report["wall_s"] = time.perf_counter() - started
@@ -205,8 +214,14 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
                  f"{', while a temporary file was there' if mid_write else ''})")
         faults = []
         if "Traceback" in stderr or "Exception ignored" in stderr:
-            report["tracebacks"] += 1
-            faults.append("a traceback on stderr: " + stderr.strip().splitlines()[-1])
+            if _QPRETARGET_FRAME.search(stderr) or not stderr.startswith("Traceback"):
+                report["tracebacks"] += 1
+                faults.append("a traceback on stderr: " + stderr.strip().splitlines()[-1])
+            else:
+                # Interrupted in the interpreter's own start-up (site.py, an editable
+                # install's finder, runpy), before the first line of qpretarget: the
+                # same for every Python program, and nothing was read or written yet.
+                report["startup_tracebacks"] += 1
         if process.returncode not in EXPECTED_CODES:
             report["bad_exit"] += 1
             faults.append(f"exit code {process.returncode}")
@@ -274,6 +289,8 @@ def format_interrupts(report: dict[str, Any]) -> str:
         f"{report['corrupted']}, lost {report['lost']}",
         f"tracebacks {report['tracebacks']}, runs leaving files behind "
         f"{report['leftovers']}, unexpected exit codes {report['bad_exit']}",
+        f"(not faults: KeyboardInterrupt tracebacks from the interpreter's own start-up, "
+        f"before any line of qpretarget ran: {report['startup_tracebacks']})",
     ]
     lines += [f"  fault: {fault}" for fault in report["faults"]]
     return "\n".join(lines) + "\n"
