@@ -18,12 +18,12 @@ Example:
 from __future__ import annotations
 
 # Few and cheap imports (os and sys are loaded already): the shorter the time before the
-# handlers are in place, the better. Not threading, which takes a few ms.
+# handlers are in place, the better. Not threading nor typing, which take milliseconds.
 import os
 import signal
 import sys
-from typing import TYPE_CHECKING
 
+TYPE_CHECKING = False  # not typing's: importing typing takes tens of ms at start-up
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
