@@ -192,7 +192,12 @@ def interrupt_runs(count: int, seed: int = 0, folder: str | Path | None = None,
         before = {path: _digest(path) for path in (out, summary)}
         tick = time.perf_counter()
         process = launch(alpha)
-        seen = watch(process, delay)
+        try:
+            seen = watch(process, delay)
+        except BaseException:  # the harness itself interrupted: no run left behind
+            process.kill()
+            process.communicate()
+            raise
         sent = process.poll() is None
         mid_write = sent and writing()
         if sent:
