@@ -38,9 +38,7 @@ import csv
 import hashlib
 import json
 import multiprocessing
-import os
 import sys
-import tempfile
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -49,6 +47,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from .atomic_files import atomic_path
 from .exceptions import InvalidKeypoints, InvalidParameter, QPRetargetError
 from .io import SUPPORTED_SUFFIXES, KeypointSequence, read_keypoints
 from .video import VIDEO_SUFFIXES
@@ -125,10 +124,9 @@ def nothing_used_message(source: str, settings: dict) -> str:
 
 def write_atomically(path: str | Path, write) -> Path:
     """Call ``write(temporary_path)`` and rename the file it wrote to ``path``, so that a
-    file at ``path`` is always whole (an interrupted write leaves no file there).
-
-    The temporary file sits in ``path``'s folder (a rename within one file system is
-    atomic) and keeps its suffix (numpy adds ``.npz`` to any other name).
+    file at ``path`` is always whole (an interrupted write leaves no file there); the
+    folder is made when missing. (:func:`qpretarget.atomic_files.atomic_path`, for a
+    writer that takes a file name.)
 
     Example:
         >>> import tempfile, pathlib
@@ -140,16 +138,8 @@ def write_atomically(path: str | Path, write) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
-                                    suffix=f".partial{path.suffix}")
-    os.close(handle)
-    temporary = Path(name)
-    try:
+    with atomic_path(path) as temporary:
         write(temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -186,7 +176,7 @@ def retarget_sequence(sequence: KeypointSequence, output: str | Path, config,
         result.settings["skipped_readings"]["duplicate_time"] += sequence.duplicates_dropped
         result.settings["readings_skipped"] += sequence.duplicates_dropped
         result.settings["frames_read"] += sequence.duplicates_dropped
-    write_atomically(output, result.save)
+    result.save(output)  # whole or not at all (RetargetResult.save)
     return result, summary, wall
 
 
