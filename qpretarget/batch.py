@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import multiprocessing
 import sys
@@ -47,7 +48,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from .atomic_files import atomic_path
+from .atomic_files import write_text_atomic
 from .exceptions import InvalidKeypoints, InvalidParameter, QPRetargetError
 from .io import SUPPORTED_SUFFIXES, KeypointSequence, read_keypoints
 from .video import VIDEO_SUFFIXES
@@ -64,7 +65,6 @@ __all__ = [
     "retarget_many",
     "retarget_sequence",
     "run_timed",
-    "write_atomically",
 ]
 
 #: The journal of a batch's output folder: one JSON line per finished task.
@@ -120,27 +120,6 @@ def nothing_used_message(source: str, settings: dict) -> str:
     elif counts.get("implausible_scale"):
         text += " The hand is out of scale: the input must be in metres."
     return text
-
-
-def write_atomically(path: str | Path, write) -> Path:
-    """Call ``write(temporary_path)`` and rename the file it wrote to ``path``, so that a
-    file at ``path`` is always whole (an interrupted write leaves no file there); the
-    folder is made when missing. (:func:`qpretarget.atomic_files.atomic_path`, for a
-    writer that takes a file name.)
-
-    Example:
-        >>> import tempfile, pathlib
-        >>> with tempfile.TemporaryDirectory() as folder:
-        ...     out = write_atomically(pathlib.Path(folder) / "a.txt",
-        ...                            lambda path: path.write_text("whole"))
-        ...     out.read_text(), sorted(p.name for p in out.parent.iterdir())
-        ('whole', ['a.txt'])
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as temporary:
-        write(temporary)
-    return path
 
 
 def retarget_sequence(sequence: KeypointSequence, output: str | Path, config,
@@ -505,6 +484,8 @@ def retarget_many(inputs: Iterable[str | Path], out_dir: str | Path, configs, *,
     results = (_run_ray(tasks, ray_address, ray_num_cpus) if ray and tasks
                else _run_local(tasks, min(workers, max(len(tasks), 1))))
     bar = _progress_bar(len(tasks), progress, len(rows))
+    # append-only: a journal line is written whole or torn, and a torn last line is ignored
+    # when it is read again (_read_journal), so the journal needs no temporary file.
     with open(journal_path, "a", encoding="utf-8") as journal_file:
         for data in results:
             task = by_output[data["output"]]
@@ -522,12 +503,10 @@ def retarget_many(inputs: Iterable[str | Path], out_dir: str | Path, configs, *,
     report = BatchReport(rows=[rows[key] for key in sorted(rows)],
                          wall_s=time.perf_counter() - started,
                          workers=workers, backend="ray" if ray else "process")
-    report.summary_csv = write_atomically(out_dir / SUMMARY_CSV,
-                                          lambda path: _write_csv(path, report.rows))
-    report.summary_json = write_atomically(
-        out_dir / SUMMARY_JSON, lambda path: path.write_text(
-            json.dumps([asdict(row) for row in report.rows], indent=2) + "\n",
-            encoding="utf-8"))
+    report.summary_csv = write_text_atomic(out_dir / SUMMARY_CSV, _csv_text(report.rows))
+    report.summary_json = write_text_atomic(
+        out_dir / SUMMARY_JSON, json.dumps([asdict(row) for row in report.rows], indent=2)
+        + "\n")
     return report
 
 
@@ -540,10 +519,11 @@ def _progress_bar(total: int, progress: bool | None, skipped: int):
                 postfix={"skipped": skipped} if skipped else None)
 
 
-def _write_csv(path: Path, rows: list[BatchRow]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as handle:
+def _csv_text(rows: list[BatchRow]) -> str:
+    with io.StringIO(newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=SUMMARY_COLUMNS)
         writer.writeheader()
         for row in rows:
             writer.writerow({key: "" if value is None else value
                              for key, value in asdict(row).items()})
+        return handle.getvalue()

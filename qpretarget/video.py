@@ -210,7 +210,7 @@ class TrackedVideo:
         reads (``world_landmarks``, ``fps``, ``detected``), with ``valid`` (the detection
         flags), ``t``, ``image_landmarks``, ``handedness`` (ours), ``handedness_score``,
         ``settings`` and ``mediapipe_version``. Written whole or not at all."""
-        from .batch import write_atomically
+        from .atomic_files import write_with
 
         path = Path(path)
         if path.suffix != ".npz":
@@ -225,8 +225,7 @@ class TrackedVideo:
             "settings": np.asarray(json.dumps(self.settings)),
             "mediapipe_version": np.asarray(self.mediapipe_version),
             "track_time": self.track_time}
-        return write_atomically(path, lambda temporary: np.savez_compressed(temporary,
-                                                                            **arrays))
+        return write_with(path, lambda stream: np.savez_compressed(stream, **arrays))
 
     def to_sequence(self):
         """The :class:`~qpretarget.io.KeypointSequence` of the world landmarks."""

@@ -146,9 +146,13 @@ def test_every_writer_of_the_package_goes_through_the_atomic_helper():
     for path in sorted((REPO_ROOT / "qpretarget").rglob("*.py")):
         if path.name == "atomic_files.py":
             continue
+        previous: list[str] = []
         for number, line in _code_lines(path):
-            if _DIRECT_WRITE.search(line):
+            # A file appended to line by line and read back by whole lines only, said so
+            # in a comment "append-only" just above it, needs no temporary file.
+            if _DIRECT_WRITE.search(line) and not any("append-only" in p for p in previous):
                 found.append(f"{path.relative_to(REPO_ROOT)}:{number}: {line.strip()}")
+            previous = [*previous[-1:], line]
     assert not found, "\n".join(found)
 
 
@@ -198,11 +202,13 @@ def test_keypoint_files_are_written_whole(tmp_path, monkeypatch):
 def no_run(monkeypatch):
     """Make a run fail the test: the checks must refuse before it."""
     import qpretarget.apps.cli as cli
+    import qpretarget.batch as batch
 
     def run(*args, **kwargs):
         raise AssertionError("the run started before the outputs were checked")
 
-    monkeypatch.setattr(cli, "_run", run)
+    monkeypatch.setattr(cli, "_run", run)       # the demo's runs
+    monkeypatch.setattr(batch, "run_timed", run)  # retarget's (and batch's)
 
 
 @pytest.mark.parametrize("flags, words", [
@@ -324,12 +330,12 @@ def test_a_closed_standard_output_ends_the_command_quietly(tmp_path, keypoint_fi
 def test_keyboard_interrupt_in_the_command_is_one_line_and_code_130(tmp_path, capsys,
                                                                     keypoint_file,
                                                                     monkeypatch):
-    import qpretarget.apps.cli as cli
+    import qpretarget.batch as batch
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_run", interrupted)
+    monkeypatch.setattr(batch, "run_timed", interrupted)
     code = main(["retarget", str(keypoint_file), "-o", str(tmp_path / "out.npz")])
     err = capsys.readouterr().err
     assert code == 130 and err.strip() == ("qpretarget: interrupted; no file was left half "

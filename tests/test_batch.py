@@ -15,12 +15,12 @@ from conftest import import_or_skip, out_settings
 
 from qpretarget.apps.batch import differing_keys
 from qpretarget.apps.cli import main
+from qpretarget.atomic_files import is_temporary
 from qpretarget.batch import (
     JOURNAL_NAME,
     SUMMARY_COLUMNS,
     find_inputs,
     retarget_many,
-    write_atomically,
 )
 from qpretarget.exceptions import InvalidParameter
 from qpretarget.io import KeypointSequence, write_keypoints
@@ -131,17 +131,7 @@ def test_a_batch_resumes_and_never_takes_an_interrupted_output_as_done(tmp_path,
     assert main(["batch", *files, "-o", str(out), "--workers", "1", "--alpha", "0.5",
                  "--force", *RUN]) == 0
     assert "2 done, 0 skipped" in capsys.readouterr().out
-    assert not list(out.glob(".*partial*")), "no temporary file is left behind"
-
-
-def test_an_interrupted_write_leaves_no_output(tmp_path):
-    def dies_halfway(path: Path) -> None:
-        path.write_bytes(b"half a file")
-        raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        write_atomically(tmp_path / "out.npz", dies_halfway)
-    assert list(tmp_path.iterdir()) == []
+    assert not [p for p in out.rglob("*") if is_temporary(p)], "no temporary file is left"
 
 
 def test_a_bad_input_is_recorded_and_the_batch_goes_on(tmp_path, capsys):

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..batch import RAY_INSTALL, BatchReport, retarget_many
 from ..exceptions import InvalidParameter
 
@@ -242,5 +243,5 @@ def run_bench_batch(args: argparse.Namespace) -> int:
           f"on {os.cpu_count()} CPUs: a ratio below 2 on a loaded machine is the share of "
           "the CPUs the other processes left")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+        write_text_atomic(args.json, json.dumps(rows, indent=2) + "\n")
     return 0

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic
 from ..exceptions import InvalidParameter, ViewerUnavailable
 from ..video import VIDEO_INSTALL
 
@@ -300,8 +301,7 @@ def run_live(args: argparse.Namespace) -> int:
     report.skipped_readings = int(retargeter.preprocessor.stats.skipped_total)
     print(format_live(report))
     if args.json:
-        Path(args.json).write_text(json.dumps(report.as_dict(), indent=2) + "\n",
-                                   encoding="utf-8")
+        write_text_atomic(args.json, json.dumps(report.as_dict(), indent=2) + "\n")
     return 0
 
 
