@@ -14,6 +14,7 @@ __all__ = [
     "DegeneratePointSet",
     "InaccurateSolutionWarning",
     "InputFileNotFound",
+    "InputTooLarge",
     "InvalidInputFile",
     "InvalidKeypointMap",
     "InvalidKeypoints",
@@ -389,6 +390,11 @@ class SkippedReadingWarning(QPRetargetWarning):
 class UntrustedPickle(InvalidInputFile):
     """A pickled input needs more than numpy arrays, lists, dicts and numbers to load, and
     loading it could run code; the message says how to allow it for a trusted file."""
+
+
+class InputTooLarge(InvalidInputFile):
+    """An input file holds, or its headers claim, more than a reader may allocate for it
+    (:data:`qpretarget.bounds.MAX_INPUT_BYTES`); refused before allocating."""
 
 
 class RunTooLarge(InvalidParameter):

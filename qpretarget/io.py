@@ -22,13 +22,14 @@ from __future__ import annotations
 import io
 import math
 import pickle
-import zipfile
+import pickletools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from .bounds import ReadBudget, check_regular_file, read_bytes, read_npz
 from .exceptions import (
     OPTION,
     InputFileNotFound,
@@ -41,6 +42,7 @@ from .keypoints import NUM_KEYPOINTS, as_float_array, check_sequence
 
 __all__ = [
     "DUPLICATE_TIMES",
+    "check_regular_file",
     "DuplicateTimes",
     "KeypointSequence",
     "SUPPORTED_SUFFIXES",
@@ -72,24 +74,122 @@ _SAFE_GLOBALS = frozenset({
 })
 
 
-#: The package of the running numpy's core modules (numpy 2 renamed ``numpy.core``).
-_NUMPY_CORE = ("numpy._core." if np.lib.NumpyVersion(np.__version__) >= "2.0.0"
-               else "numpy.core.")
-
-
 class _SafeUnpickler(pickle.Unpickler):
-    """An unpickler that builds numpy arrays, lists, tuples, dicts and numbers only."""
+    """An unpickler that builds numpy arrays, lists, tuples, dicts and numbers only, and
+    allocates no more than its budget for them.
+
+    The globals it hands out are checking stand-ins, never numpy's own callables: a
+    pickle can REDUCE any global it names, and ``numpy.ndarray(shape)`` or
+    ``_reconstruct(ndarray, shape, ...)`` would allocate whatever ``shape`` says (34
+    bytes asking for gigabytes, uninitialised). An array is rebuilt only from its data:
+    ``_reconstruct`` of an empty array, whose state (BUILD) must then hold the data its
+    shape says, of a numeric type; ``_frombuffer`` of a buffer the pickle holds.
+    """
+
+    def __init__(self, file, budget: ReadBudget) -> None:
+        super().__init__(file)
+        self._budget = budget
 
     def find_class(self, module: str, name: str):
         if (module, name) not in _SAFE_GLOBALS:
             raise _NeedsTrust(f"{module}.{name}")
-        # A pickle names the core modules of the numpy that wrote it; take them from the
-        # running numpy's (numpy 2's shim for the old name warns, numpy 1 has no new name).
-        for written in ("numpy.core.", "numpy._core."):
-            if module.startswith(written):
-                module = _NUMPY_CORE + module[len(written):]
-                break
-        return super().find_class(module, name)
+        # A pickle names the core modules of the numpy that wrote it (numpy.core or
+        # numpy._core): the stand-ins are the same for both.
+        if name == "ndarray":
+            return _ARRAY_CLASS
+        if name == "dtype":
+            return _checked_dtype
+        if name == "_reconstruct":
+            return self._reconstruct
+        if name == "_frombuffer":
+            return self._frombuffer
+        if name == "scalar":
+            return _scalar
+        return super().find_class(module, name)  # _codecs.encode: as long as its text
+
+    def _reconstruct(self, subtype: object, shape: object, dtype: object) -> np.ndarray:
+        if subtype is not _ARRAY_CLASS or not _is_empty_shape(shape):
+            raise _RefusedPickle("numpy's _reconstruct with a shape of its own: an array is "
+                                 "rebuilt from its data only")
+        return _BoundedArray.__new__(_BoundedArray, (0,), np.uint8)._with_budget(self._budget)
+
+    def _frombuffer(self, buffer: object, dtype: object, shape: object,
+                    order: object) -> np.ndarray:
+        if not isinstance(buffer, (bytes, bytearray, memoryview)):
+            raise _RefusedPickle("numpy's _frombuffer of something that is not bytes")
+        self._budget.take(len(buffer), "an array")
+        array = np.frombuffer(buffer, dtype=_checked_dtype(dtype))
+        return array.reshape(shape, order="F" if order == "F" else "C")
+
+
+class _ArrayClass:
+    """What the safe unpickler gives for ``numpy.ndarray``: an argument of
+    ``_reconstruct``, never called (calling numpy's would allocate from a shape)."""
+
+    def __call__(self, *args: object) -> None:
+        raise _RefusedPickle("numpy.ndarray(...) called with a shape")
+
+
+_ARRAY_CLASS = _ArrayClass()
+
+
+class _BoundedArray(np.ndarray):
+    """An array being unpickled: its state (shape, type, data) is checked before numpy
+    sets it; the reader views it as a plain array afterwards."""
+
+    _budget: ReadBudget
+
+    def _with_budget(self, budget: ReadBudget) -> _BoundedArray:
+        self._budget = budget
+        return self
+
+    def __setstate__(self, state: Any) -> None:
+        if not (isinstance(state, tuple) and len(state) in (4, 5)):
+            raise _RefusedPickle("an array state of an unknown form")
+        shape, dtype, data = state[-4], _checked_dtype(state[-3]), state[-1]
+        if not isinstance(data, (bytes, bytearray)):
+            raise _RefusedPickle("an array whose data is not bytes")
+        count = math.prod(shape) if _is_shape(shape) else -1
+        if count * dtype.itemsize != len(data):
+            raise _RefusedPickle(f"an array of shape {shape!r} whose data holds {len(data)} "
+                                 "bytes (a lying shape)")
+        self._budget.take(len(data), "an array")
+        super().__setstate__((*state[:-3], dtype, *state[-2:]))
+
+
+def _is_shape(shape: object) -> bool:
+    return isinstance(shape, tuple) and all(type(n) is int and n >= 0 for n in shape)
+
+
+def _is_empty_shape(shape: object) -> bool:
+    return _is_shape(shape) and math.prod(shape) == 0  # type: ignore[arg-type]
+
+
+def _checked_dtype(spec: object, align: object = False, copy: object = True) -> np.dtype:
+    """A new numpy.dtype of a numeric type only: no objects (they would hold anything the
+    unpickler built), no structured or sized types; always a copy, since the pickle's
+    BUILD then sets its state (numpy's own shared dtype must never be the one changed)."""
+    if isinstance(spec, np.dtype):
+        spec = spec.str  # a dtype a BUILD may have changed: the plain one of its name
+    try:
+        dtype = np.dtype(spec, bool(align), True)  # type: ignore[call-overload]
+    except (TypeError, ValueError) as error:
+        raise _RefusedPickle(f"numpy.dtype({spec!r}) ({error})") from None
+    if (dtype.kind not in "biufc" or dtype.hasobject or dtype.fields is not None
+            or dtype.subdtype is not None):
+        raise _RefusedPickle(f"an array of {dtype} values; only numbers are unpickled")
+    return dtype
+
+
+def _scalar(dtype: object, data: object) -> Any:
+    dtype = _checked_dtype(dtype)
+    if not isinstance(data, bytes) or len(data) != dtype.itemsize:
+        raise _RefusedPickle("a numpy scalar whose data does not fit its type")
+    return np.frombuffer(data, dtype=dtype)[0]
+
+
+class _RefusedPickle(pickle.UnpicklingError):
+    """The pickle asks the safe unpickler for something it does not build that way."""
 
 
 class _NeedsTrust(pickle.UnpicklingError):
@@ -106,8 +206,11 @@ class KeypointSequence:
             allowed (undetected hands).
         source: Where the frames came from (a file path, or any label).
         fps: Nominal frame rate [Hz], or None when only ``t`` is known.
-        valid: Per frame, True when every coordinate is finite, shape (T,). When given,
-            it is combined (logical and) with finiteness, so a NaN frame is never valid.
+        valid: Per frame, True when every coordinate is finite, shape (T,). When given
+            (booleans, 0/1, or the strings true/false, 1/0, yes/no), it is combined
+            (logical and) with finiteness, so a NaN frame is never valid, and a frame
+            marked invalid is blanked to NaN: whatever runs on ``keypoints`` (a
+            Retargeter's ``run``) skips it and counts it as ``non_finite``.
         duplicates_dropped: Frames the reader dropped because their time repeated the
             previous frame's (``read_keypoints(duplicate_times="drop")``).
 
@@ -120,6 +223,10 @@ class KeypointSequence:
         >>> seq = KeypointSequence(t=np.array([0.0, 0.1]), keypoints=frames)
         >>> seq.valid.tolist(), seq.num_valid, len(seq)
         ([True, False], 1, 2)
+        >>> marked = KeypointSequence(t=np.array([0.0, 0.1]), keypoints=np.zeros((2, 21, 3)),
+        ...                           valid=np.array(["yes", "no"]))
+        >>> bool(np.isnan(marked.keypoints[1]).all()), marked.num_valid
+        (True, 1)
     """
 
     t: np.ndarray
@@ -142,13 +249,16 @@ class KeypointSequence:
         if self.valid is None:
             self.valid = finite
         else:
-            valid = np.asarray(self.valid)
+            valid = flags(self.valid, f"{label}: valid", InvalidKeypoints)
             if valid.shape != finite.shape:
                 raise InvalidKeypoints(
                     f"{label}: valid must have shape ({len(finite)},), one flag per frame, "
                     f"got {valid.shape}."
                 )
-            self.valid = valid.astype(bool) & finite
+            if not valid.all():
+                self.keypoints = self.keypoints.copy()
+                self.keypoints[~valid] = np.nan
+            self.valid = valid & finite
 
     def __len__(self) -> int:
         return len(self.t)
@@ -163,6 +273,42 @@ class KeypointSequence:
         """
         assert self.valid is not None  # set by __post_init__
         return int(np.count_nonzero(self.valid))
+
+
+#: The strings a file may spell a flag with (any case, around spaces).
+_TRUE_WORDS = ("true", "1", "yes", "t", "y")
+_FALSE_WORDS = ("false", "0", "no", "f", "n")
+
+
+def flags(values: object, label: str, error: type[Exception] = InvalidInputFile) -> np.ndarray:
+    """Per-frame flags as a bool array: booleans, the integers 0 and 1, or the strings
+    true/false, 1/0, yes/no (any case); anything else raises ``error`` naming the first
+    value that is not a flag (a string such as "False" never becomes True).
+
+    Example:
+        >>> flags(np.array(["True", "false", "0", "YES"]), "valid").tolist()
+        [True, False, False, True]
+        >>> flags([1, 0], "detected").tolist()
+        [True, False]
+    """
+    array = np.asarray(values)
+    if array.dtype.kind == "b":
+        return array.astype(bool)
+    if array.dtype.kind in "iuf":
+        bad = ~np.isin(array, (0, 1))
+    elif array.dtype.kind in "SU":
+        words = np.char.lower(np.char.strip(array.astype(str)))
+        truth = np.isin(words, _TRUE_WORDS)
+        bad = ~(truth | np.isin(words, _FALSE_WORDS))
+        if not bad.any():
+            return truth
+    else:
+        raise error(f"{label} must hold flags (true/false or 1/0), got {array.dtype} values.")
+    if bad.any():
+        k = np.unravel_index(int(np.argmax(bad)), array.shape) if array.ndim else ()
+        raise error(f"{label} must hold flags (true/false, 1/0 or yes/no), but "
+                    f"{label.split(': ')[-1]}{list(k) if k else ''} = {array[k]!r}.")
+    return array.astype(bool)
 
 
 def _check_times(t: object, n: int, label: str, error: type[Exception]) -> np.ndarray:
@@ -335,24 +481,16 @@ def _with_source(function, path: Path, *args):
 
 def _read_npz(path: Path, fps: float | None,
               duplicate_times: DuplicateTimes = "drop") -> KeypointSequence:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            keys = list(data.files)
-            arrays = {
-                k: data[k]
-                for k in ("keypoints", "t", "fps", "valid", "world_landmarks", "detected")
-                if k in keys
-            }
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InvalidInputFile(
-            f"{path} cannot be read as an .npz archive ({exc}). Save it with numpy.savez, "
-            "without object arrays."
-        ) from exc
+    keys, arrays = read_npz(
+        path, ("keypoints", "t", "fps", "valid", "world_landmarks", "detected"),
+        ReadBudget(path))
     if "keypoints" in arrays:
         keypoints = _with_source(check_sequence, path, arrays["keypoints"])
         rate = _resolve_fps(arrays.get("fps"), fps, path)
         if "t" in arrays:
             t = arrays["t"]
+            if fps is not None and arrays.get("fps") is None:
+                _refuse_fps_beside_times(t, fps, path)
         elif rate is not None:
             t = np.arange(len(keypoints)) / rate
         else:
@@ -362,10 +500,11 @@ def _read_npz(path: Path, fps: float | None,
                 f"with {OPTION}=...", parameter="fps"
             )
         valid = arrays.get("valid")
-        if valid is not None and np.shape(valid) != (len(keypoints),):
-            raise InvalidInputFile(
-                f"{path}: 'valid' must have shape ({len(keypoints)},), got {np.shape(valid)}."
-            )
+        if valid is not None:
+            if np.shape(valid) != (len(keypoints),):
+                raise InvalidInputFile(f"{path}: 'valid' must have shape ({len(keypoints)},), "
+                                       f"one flag per frame, got {np.shape(valid)}.")
+            valid = flags(valid, f"{path}: valid")
     elif "world_landmarks" in arrays:
         keypoints = _with_source(check_sequence, path, arrays["world_landmarks"]).copy()
         rate = _resolve_fps(arrays.get("fps"), fps, path)
@@ -385,7 +524,7 @@ def _read_npz(path: Path, fps: float | None,
                 )
             # MediaPipe leaves stale or zero landmarks in undetected frames: blank them so
             # nothing downstream can mistake them for a hand.
-            keypoints[~detected.astype(bool)] = np.nan
+            keypoints[~flags(detected, f"{path}: detected")] = np.nan
         t = np.arange(len(keypoints)) / rate
     else:
         raise InvalidInputFile(
@@ -399,17 +538,57 @@ def _read_npz(path: Path, fps: float | None,
                             duplicates_dropped=dropped)
 
 
+def _refuse_fps_beside_times(t: np.ndarray, fps: float, path: Path) -> None:
+    """A frame rate given for a file that has its own times: refused unless the times are
+    spaced at that rate, since the run takes the file's times and would ignore it."""
+    times = np.asarray(t, dtype=float) if np.asarray(t).dtype.kind in "iuf" else None
+    if times is not None and times.ndim == 1 and times.size > 1:
+        spacing = float(np.median(np.diff(times - times[0])))
+        if math.isfinite(spacing) and math.isclose(spacing * fps, 1.0, rel_tol=1e-3):
+            return
+    raise InvalidParameter(
+        f"{OPTION}={fps:g}: {path} has its own frame times 't', which the run follows, so "
+        f"{OPTION} would be ignored. Leave {OPTION} out (to resample the stream to a rate, "
+        "use --hpe-rate; Python: run(hpe_rate=...)).", parameter="fps")
+
+
+def _frame(frame: object, i: int, path: Path) -> np.ndarray:
+    """One pickled frame as a float (21, 3) array, its shape checked before converting (a
+    nested or self-referencing list would make the conversion walk it all)."""
+    shape = getattr(frame, "shape", None)
+    if isinstance(frame, (list, tuple)):
+        rows = [len(row) if isinstance(row, (list, tuple, np.ndarray)) else -1
+                for row in frame[:NUM_KEYPOINTS + 1]]
+        shape = (len(frame), *(rows[:1] if len(set(rows)) == 1 and rows[0] >= 0 else ["?"]))
+    if shape != (NUM_KEYPOINTS, 3):
+        raise InvalidKeypoints(
+            f"{path}: frame {i} has shape {shape or type(frame).__name__}; every frame must be "
+            "(21, 3) in MediaPipe order, or None for a missing frame.")
+    try:
+        return as_float_array(frame, f"values of frame {i}")
+    except InvalidKeypoints as exc:
+        raise InvalidKeypoints(f"{path}: frame {i} is not numeric ({exc}).") from exc
+    except (TypeError, ValueError) as exc:  # a row of lists, strings or None
+        raise InvalidKeypoints(f"{path}: frame {i} is not (21, 3) numbers ({exc}).") from None
+
+
 def _read_pickle(path: Path, fps: float | None, trust_pickle: bool = False) -> KeypointSequence:
     if fps is None:
         raise InvalidParameter(
             f"{path} is a pickled list of frames, which stores no frame rate: pass it as "
             f"{OPTION}=... (the rate of the recording in Hz).", parameter="fps"
         )
+    budget = ReadBudget(path)
+    data = read_bytes(path, budget)
     try:
-        with path.open("rb") as stream:
-            data = stream.read()
-        frames = (pickle.loads(data) if trust_pickle
-                  else _SafeUnpickler(io.BytesIO(data)).load())
+        if trust_pickle:
+            frames = pickle.loads(data)
+        else:
+            # Every opcode's stated length checked against the data first: the unpickler
+            # allocates what a BINBYTES8 states before reading it.
+            for _ in pickletools.genops(data):
+                pass
+            frames = _SafeUnpickler(io.BytesIO(data), budget).load()
     except _NeedsTrust as exc:
         raise UntrustedPickle(
             f"{path} asks the unpickler for {exc}, and loading it could run code from the "
@@ -417,6 +596,11 @@ def _read_pickle(path: Path, fps: float | None, trust_pickle: bool = False) -> K
             "unless told to trust the file: if you trust it, set {option} (Python: "
             "read_keypoints(..., trust_pickle=True)); else convert it to an .npz.",
             parameter="trust_pickle") from None
+    except _RefusedPickle as exc:
+        raise InvalidInputFile(
+            f"{path} asks the unpickler for {exc}, which it does not build; a pickled list "
+            "of numpy arrays as pickle.dump writes it loads. Convert the file to an .npz."
+        ) from None
     except Exception as exc:  # unpickling can raise nearly anything; report it as ours
         raise InvalidInputFile(
             f"{path} cannot be unpickled ({type(exc).__name__}: {exc})."
@@ -430,20 +614,11 @@ def _read_pickle(path: Path, fps: float | None, trust_pickle: bool = False) -> K
         )
     if not frames:
         raise InvalidInputFile(f"{path} holds an empty list: there are no frames.")
+    budget.take(len(frames) * NUM_KEYPOINTS * 3 * 8, f"{len(frames)} frames")
     keypoints = np.full((len(frames), NUM_KEYPOINTS, 3), np.nan)
     for i, frame in enumerate(frames):
-        if frame is None:
-            continue
-        try:
-            array = as_float_array(frame, f"values of frame {i}")
-        except InvalidKeypoints as exc:
-            raise InvalidKeypoints(f"{path}: frame {i} is not numeric ({exc}).") from exc
-        if array.shape != (NUM_KEYPOINTS, 3):
-            raise InvalidKeypoints(
-                f"{path}: frame {i} has shape {array.shape}; every frame must be (21, 3) in "
-                "MediaPipe order, or None for a missing frame."
-            )
-        keypoints[i] = array
+        if frame is not None:
+            keypoints[i] = _frame(frame, i, path)
     keypoints = _with_source(check_sequence, path, keypoints)
     t = np.arange(len(keypoints)) / fps
     return KeypointSequence(t, keypoints, source=str(path), fps=fps)

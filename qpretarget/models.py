@@ -18,7 +18,8 @@ Example:
 
 from __future__ import annotations
 
-import json
+import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ import mujoco
 import numpy as np
 
 from .exceptions import (
+    InvalidInputFile,
     InvalidKeypointMap,
     InvalidModelFile,
     InvalidParameter,
@@ -43,6 +45,7 @@ from .keypoints import (
     PALM_INDICES,
     TIP_INDICES,
 )
+from .settings import read_json_file
 
 __all__ = [
     "BUILTIN_MAPS",
@@ -168,14 +171,20 @@ class KeypointMap:
     def from_dict(cls, data: Mapping[str, Any], source: str = "inline") -> KeypointMap:
         """Build a map from its JSON form, checking each entry and that at least one
         fingertip is mapped."""
-        if "keypoints" not in data:
+        if not isinstance(data, Mapping) or "keypoints" not in data:
             raise InvalidKeypointMap(
                 f"Keypoint map {source} has no 'keypoints' entry; see the JSON form in "
                 "the KeypointMap docstring."
             )
+        if not isinstance(data["keypoints"], Mapping):
+            raise InvalidKeypointMap(
+                f"Keypoint map {source}: 'keypoints' must be an object of keypoint names, "
+                f"each with its site or body, got a {type(data['keypoints']).__name__}; see "
+                "the JSON form in the KeypointMap docstring.")
         entries: dict[str, dict[str, Any]] = {}
         for key, spec in data["keypoints"].items():
-            name = KEYPOINT_NAMES[int(key)] if str(key).isdigit() else str(key)
+            digits = str(key).isdigit() and int(key) < len(KEYPOINT_NAMES)
+            name = KEYPOINT_NAMES[int(key)] if digits else str(key)
             if name not in KEYPOINT_INDEX:
                 raise InvalidKeypointMap(
                     f"Keypoint map {source} names an unknown keypoint {key!r}. "
@@ -187,6 +196,7 @@ class KeypointMap:
                     f"Keypoint {name!r} in {source} must be {{'site': NAME}} or "
                     f"{{'body': NAME, 'offset': [x, y, z]}}, got {spec!r}."
                 )
+            _check_entry(name, spec, source)
             entries[name] = dict(spec)
         if not any(f"{finger}_tip" in entries for finger in FINGERS):
             raise InvalidKeypointMap(
@@ -257,8 +267,31 @@ class KeypointMap:
             )
         if path.suffix.lower() in (".yml", ".yaml"):
             return cls.from_dex_retargeting(path)
-        with open(path, encoding="utf-8") as stream:
-            return cls.from_dict(json.load(stream), source=str(path))
+        try:
+            data = read_json_file(path, "Keypoint map")
+        except InvalidInputFile as error:
+            raise InvalidKeypointMap(str(error)) from None
+        return cls.from_dict(data, source=str(path))
+
+
+def _check_entry(name: str, spec: Mapping[str, Any], source: str) -> None:
+    """Refuse a map entry whose site or body is not a name, or whose offset is not three
+    finite numbers, before any of it reaches MuJoCo or numpy."""
+    for field in ("site", "body"):
+        if field in spec and not (isinstance(spec[field], str) and spec[field]):
+            raise InvalidKeypointMap(
+                f"Keypoint {name!r} in {source}: its {field} must be a {field}'s name (a "
+                f"string), got {spec[field]!r}.")
+    offset = spec.get("offset", (0.0, 0.0, 0.0))
+    if isinstance(offset, np.ndarray):
+        offset = offset.tolist()
+    finite = (isinstance(offset, (list, tuple)) and len(offset) == 3
+              and all(isinstance(x, numbers.Real) and not isinstance(x, bool)
+                      and math.isfinite(x) for x in offset))
+    if not finite:
+        raise InvalidKeypointMap(
+            f"Keypoint {name!r} in {source} needs an offset of three finite numbers [m], "
+            f"got {offset!r}.")
 
 
 def _names(model: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:

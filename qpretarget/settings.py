@@ -43,6 +43,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from .bounds import ReadBudget, load_json, read_bytes
 from .exceptions import InputFileNotFound, InvalidInputFile, InvalidParameter
 
 __all__ = ["Check", "Choice", "Config", "Data", "Flag", "Integer", "Number", "Text",
@@ -220,9 +221,15 @@ def read_json_file(path: str | Path, what: str, hint: str = "") -> object:
         what: How to name the file in a message, e.g. ``"--config run.json"``.
         hint: What to give instead, appended to the "not JSON" message.
 
+    The file is read within :mod:`qpretarget.bounds`' limits: a regular file only, no
+    larger than :data:`~qpretarget.bounds.MAX_INPUT_BYTES`, nesting no deeper than
+    :data:`~qpretarget.bounds.MAX_JSON_DEPTH`.
+
     Raises:
         InputFileNotFound: There is no such file.
-        InvalidInputFile: The file is not JSON.
+        InvalidInputFile: The file is not JSON, is not a regular file, cannot be read, or
+            nests too deep.
+        InputTooLarge: The file is larger than the bound.
 
     Example:
         >>> import tempfile, pathlib
@@ -232,12 +239,9 @@ def read_json_file(path: str | Path, what: str, hint: str = "") -> object:
         {'alpha': 0.3}
     """
     file = Path(path)
-    if not file.is_file():
+    if not file.exists():
         raise InputFileNotFound(f"{what}: no such file {path} (resolved to {file.resolve()}).")
-    try:
-        return json.loads(file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise InvalidInputFile(f"{what} {path} is not JSON ({error}){hint}.") from None
+    return load_json(read_bytes(file, ReadBudget(path), what), f"{what} {path}", hint)
 
 
 @dataclass(frozen=True)

@@ -149,6 +149,7 @@ CONTROLLER_OPTIONS = ("solver", "iterations", "coupling", "point_frame")
 def _read_config(path: str):
     """The RetargeterConfig of a ``--config`` file, and the hpe_rate of a whole settings."""
     from ..config import RetargeterConfig, read_json_file
+    from ..settings import Number
 
     data = read_json_file(path, "--config", hint="; give a RetargeterConfig's JSON, or an "
                           "OUT.npz settings")
@@ -158,7 +159,11 @@ def _read_config(path: str):
             raise InvalidInputFile(
                 f"--config {path}: these settings hold no configuration (the run used an "
                 "object with no data form, such as a filter object).")
-        hpe_rate = data.get("hpe_rate")
+        try:
+            hpe_rate = Number(0.0, low_open=True, unit="Hz", optional=True)(
+                "hpe_rate", data.get("hpe_rate"))
+        except InvalidParameter as error:
+            raise InvalidParameter(f"--config {path}: {error.message_for('hpe_rate')}") from None
         data = data["config"]
     if not isinstance(data, dict):
         raise InvalidInputFile(

@@ -199,6 +199,26 @@ class TrialModel:
         return int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, self.obj.geom))
 
 
+def _refuse_non_finite(model: mujoco.MjModel, path: str) -> None:
+    """Refuse a compiled scene holding NaN or infinity (a ``pos="nan 0 0"``), which MuJoCo
+    compiles and which would end a trial in a numerical error far from its cause."""
+    # The fields a file writes before those MuJoCo derives from them, so the message
+    # names the number to fix.
+    written = ("body_", "geom_", "site_", "jnt_", "qpos0", "mesh_", "light_", "cam_")
+    for name in sorted(dir(model), key=lambda name: not name.startswith(written)):
+        values = getattr(model, name, None) if not name.startswith("_") else None
+        if (isinstance(values, np.ndarray) and values.dtype.kind == "f"
+                and not np.isfinite(values).all()):
+            row = int(np.argwhere(~np.isfinite(values))[0][0])
+            try:  # body_pos[3] is the pos of the body model.body(3)
+                owner = f" of {name.split('_')[0]} {getattr(model, name.split('_')[0])(row).name!r}"
+            except (AttributeError, TypeError, IndexError, KeyError):
+                owner = ""
+            raise InvalidScene(path, (
+                f"it holds NaN or infinity in MuJoCo's {name}[{row}]{owner}: give every "
+                "position, size and other number of the file a finite value"))
+
+
 class Scene:
     """A scene file read once: its robot, its objects, and trial models built from it.
 
@@ -225,6 +245,7 @@ class Scene:
             model = spec.compile()
         except ValueError as error:
             raise InvalidScene(str(self.path), f"MuJoCo cannot compile it: {error}") from None
+        _refuse_non_finite(model, str(self.path))
         self.model = model
         self.objects = self._read_objects(spec, model)
         if not self.objects:
