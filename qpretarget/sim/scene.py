@@ -204,8 +204,12 @@ def _refuse_non_finite(model: mujoco.MjModel, path: str) -> None:
     compiles and which would end a trial in a numerical error far from its cause."""
     # The fields a file writes before those MuJoCo derives from them, so the message
     # names the number to fix.
-    written = ("body_", "geom_", "site_", "jnt_", "qpos0", "mesh_", "light_", "cam_")
-    for name in sorted(dir(model), key=lambda name: not name.startswith(written)):
+    written = ["body_pos", "body_quat", "body_ipos", "body_mass", "body_inertia", "geom_pos",
+               "geom_quat", "geom_size", "site_pos", "site_quat", "jnt_pos", "jnt_axis",
+               "jnt_range", "qpos0"]
+    for name in sorted(dir(model), key=lambda name: (name not in written,
+                                                     written.index(name) if name in written
+                                                     else 0)):
         values = getattr(model, name, None) if not name.startswith("_") else None
         if (isinstance(values, np.ndarray) and values.dtype.kind == "f"
                 and not np.isfinite(values).all()):
