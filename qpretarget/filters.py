@@ -33,6 +33,7 @@ from .exceptions import (
     NonFiniteInput,
     UnknownFilter,
 )
+from .keypoints import as_float_array
 
 __all__ = [
     "ArrayFilter",
@@ -45,6 +46,7 @@ __all__ = [
     "ROTATION_TOLERANCE",
     "filter_name",
     "make_filter",
+    "reading_time",
 ]
 
 #: A rotation matrix may deviate this much from orthonormality (Frobenius norm of
@@ -78,13 +80,30 @@ class PoseFilter(Protocol):
 
 
 def _finite_array(x: ArrayLike, what: str) -> np.ndarray:
-    array = np.array(x, dtype=float)  # a copy: the caller's buffer never aliases our state
+    # A copy: the caller's buffer never aliases our state. A masked array's masked
+    # entries are NaN, refused below, not the data under the mask.
+    array = np.array(as_float_array(x, what), dtype=float)
     if not np.all(np.isfinite(array)):
         raise NonFiniteInput(
             f"The {what} holds NaN or infinity. Skip such frames before filtering "
             "(qpretarget.keypoints.frame_is_finite) so the filter state stays finite."
         )
     return array
+
+
+def reading_time(t: object) -> float:
+    """A reading's time stamp as a float [s]: a real number, or an array holding one (a
+    slice ``t[k:k + 1]``); anything else is :class:`InvalidParameter`.
+
+    Example:
+        >>> reading_time(np.array([0.5])), reading_time(2)
+        (0.5, 2.0)
+    """
+    array = np.asarray(t)
+    if array.size != 1 or array.dtype.kind not in "fiu":
+        raise InvalidParameter(
+            f"A reading's time t must be one real number [s], got {t!r}.", parameter="t")
+    return float(array.reshape(-1)[0])
 
 
 def _check_shape(array: np.ndarray, shape: tuple[int, ...], what: str) -> None:
@@ -444,9 +463,9 @@ class OneEuroFilter:
             NonFiniteInput: ``x`` holds NaN or infinity (the state is left unchanged).
             InvalidKeypoints: ``x`` has another shape than the first reading.
         """
-        if t is None or not math.isfinite(float(t)):
+        if t is None or not math.isfinite(reading_time(t)):
             raise InvalidParameter(f"OneEuroFilter.update needs a finite time t [s], got {t}.")
-        t = float(t)
+        t = reading_time(t)
         reading = _finite_array(x, "reading")
         if self._state is None:
             self._state = reading

@@ -331,6 +331,7 @@ def _check_times(t: object, n: int, label: str, error: type[Exception]) -> np.nd
         k = int(np.argmin(finite))
         raise error(f"{label}: times 't' hold NaN or infinity, first t[{k}] = {times[k]}; every "
                     "frame needs a finite time [s].")
+    _check_resolution(times, label, error)
     steps = np.diff(times)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0))
@@ -339,6 +340,24 @@ def _check_times(t: object, n: int, label: str, error: type[Exception]) -> np.nd
             f"follows t[{k}] = {times[k]}. Sort the frames by time and drop duplicates."
         )
     return times
+
+
+def _check_resolution(times: np.ndarray, label: str, error: type[Exception]) -> None:
+    """Refuse times so large that float64 cannot tell their frames apart: at t = 1e15 s
+    it resolves 0.125 s, so 30 Hz frames share time stamps and would be dropped as
+    repeats (or run on a grid that cannot hold them)."""
+    if times.size < 2:
+        return
+    relative = times - times[0]  # the spacing judged from the first frame on
+    steps = np.diff(relative)
+    typical = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 0.0
+    resolution = float(np.spacing(np.max(np.abs(times))))
+    if resolution > 1e-2 * typical:  # the rounding of a stamp under 1 % of the spacing
+        raise error(
+            f"{label}: times 't' reach {np.max(np.abs(times)):.6g} s, where a float64 time "
+            f"resolves only {resolution:.3g} s, too coarse for frames {typical:.3g} s apart "
+            "(their stamps lost their precision, and frames would share them). Save the "
+            "times from the start of the recording (t - t[0]) instead.")
 
 
 def _check_fps(value: object, label: str, error: type[Exception],
@@ -361,9 +380,11 @@ def _drop_repeated_times(t: np.ndarray, keypoints: np.ndarray, valid: np.ndarray
                          policy: str, label: str):
     """The frames without a time equal to the previous frame's, and how many were dropped;
     with ``policy`` "refuse" a repeated time is an error naming the frame."""
-    times = np.asarray(t, dtype=float)
-    if times.ndim != 1 or times.size != len(keypoints) or times.size < 2:
+    times = np.asarray(t, dtype=float) if np.asarray(t).dtype.kind in "iuf" else None
+    if times is None or times.ndim != 1 or times.size != len(keypoints) or times.size < 2:
         return t, keypoints, valid, 0  # _check_times says what is wrong
+    if np.all(np.isfinite(times)):
+        _check_resolution(times, label, InvalidInputFile)
     repeated = np.concatenate([[False], np.diff(times) == 0])
     if not repeated.any():
         return t, keypoints, valid, 0

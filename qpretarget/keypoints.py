@@ -155,18 +155,24 @@ def as_float_array(values: object, what: str = "keypoints") -> np.ndarray:
     Real numbers (float, integer, bool arrays, lists, object arrays of numbers) convert;
     complex numbers are refused rather than cast to their real part, and so are strings,
     even inside an object array, whose ``float`` conversion would otherwise raise a bare
-    ValueError or parse text as numbers.
+    ValueError or parse text as numbers. A masked array's masked entries become NaN (a
+    point the estimator did not give, skipped downstream as non-finite), and any other
+    array subclass becomes a plain array.
 
     Example:
         >>> as_float_array([[1, 2, 3]]).dtype
         dtype('float64')
+        >>> as_float_array(np.ma.masked_array([1.0, 2.0], mask=[False, True])).tolist()
+        [1.0, nan]
         >>> try:
         ...     as_float_array(np.zeros(3, dtype=complex))
         ... except InvalidKeypoints as error:
         ...     print(str(error)[:38])
         The keypoints are complex numbers; key
     """
-    array = np.asarray(values) if not isinstance(values, np.ndarray) else values
+    if isinstance(values, np.ma.MaskedArray) and values.dtype.kind in "fiub":
+        values = values.astype(float).filled(np.nan)
+    array = values if type(values) is np.ndarray else np.asarray(values)
     kind = array.dtype.kind
     if kind == "f" and array.dtype.itemsize == 8:
         return array  # the hot path: a float64 array as it is

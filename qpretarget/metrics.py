@@ -210,6 +210,9 @@ class Summary:
     coupling_residual_rad: float = 0.0
     """The largest residual of the model's coupled joints (joint equalities, URDF mimic
     joints) over the run [rad or m]; 0 for a model without them."""
+    readings_not_reached: int = 0
+    """Readings of the stream after the run's last step (a ``duration`` or a control rate
+    that ends the run first): neither used nor skipped."""
 
     def as_dict(self) -> dict:
         """The summary as a plain dict (for JSON)."""
@@ -286,6 +289,7 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
             "readings_skipped", result.settings.get("readings_skipped_non_finite", 0))),
         coupling_residual_rad=float(np.max(result.extra["coupling_residual"], initial=0.0))
         if "coupling_residual" in result.extra else 0.0,
+        readings_not_reached=int(result.settings.get("readings_not_reached", 0)),
     )
 
 
@@ -294,7 +298,9 @@ def format_summary(summary: Summary) -> str:
     lines = [
         f"controller {summary.controller} on {summary.model}: {summary.steps} steps, "
         f"{summary.duration_s:.1f} s, readings used {summary.readings_used}, "
-        f"skipped {summary.readings_skipped}",
+        f"skipped {summary.readings_skipped}"
+        + (f", not reached {summary.readings_not_reached} (after the last step)"
+           if summary.readings_not_reached else ""),
         f"  error (mean, 10 Hz)   all joints {summary.all_joints_mm:7.2f} mm   "
         f"fingertips {summary.fingertips_mm:7.2f} mm   DIPs {summary.dips_mm:7.2f} mm",
         f"  converged (last 10%)  all joints {summary.final_all_joints_mm:7.2f} mm   "

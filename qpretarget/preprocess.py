@@ -23,7 +23,14 @@ from .exceptions import (
     InvalidParameter,
     SkippedReadingWarning,
 )
-from .filters import ArrayFilter, PoseFilter, PoseLowPassFilter, filter_name, make_filter
+from .filters import (
+    ArrayFilter,
+    PoseFilter,
+    PoseLowPassFilter,
+    filter_name,
+    make_filter,
+    reading_time,
+)
 from .keypoints import (
     FINGER_CHAINS,
     KEYPOINT_NAMES,
@@ -438,16 +445,18 @@ class Preprocessor:
         if t is None:
             t = time.monotonic()
         else:
-            t = float(t)
+            t = reading_time(t)
             if not math.isfinite(t):
                 self._skip("bad_time", f"The reading's time t = {t} is not finite.")
                 return None
-            if self._last_time is not None and t <= self._last_time:
-                self._skip(
-                    "duplicate_time" if t == self._last_time else "bad_time",
-                    f"The reading's time t = {t} s does not follow the previous reading's "
-                    f"t = {self._last_time} s: time stamps must increase.")
-                return None
+        # The clock's time too: after readings stamped ahead of it (t = 1e12), a reading
+        # without a time would step the filter back.
+        if self._last_time is not None and t <= self._last_time:
+            self._skip(
+                "duplicate_time" if t == self._last_time else "bad_time",
+                f"The reading's time t = {t} s does not follow the previous reading's "
+                f"t = {self._last_time} s: time stamps must increase.")
+            return None
         mirror, score = self._judge_hand(points)
         if mirror:
             points = points * MIRROR

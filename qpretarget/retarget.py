@@ -29,9 +29,11 @@ from .control.qp_controller import QPController
 from .exceptions import BadReading, InvalidParameter, RunTooLarge
 from .filters import ArrayFilter, LinearQuaternionPoseFilter
 from .keypoints import NUM_KEYPOINTS, as_float_array, check_sequence
+from .metrics import ERROR_SAMPLE_RATE
 from .models import KeypointMap, RobotModel, load_model
 from .preprocess import Preprocessor
 from .results import RetargetResult
+from .settings import Number
 from .targets import Targets
 
 #: The most memory [bytes] :meth:`Retargeter.run` may allocate for its logs and the
@@ -324,6 +326,8 @@ class Retargeter:
         if duration is not None and not (math.isfinite(duration) and duration >= 0):
             raise InvalidParameter(f"{{option}} must be a finite number of seconds >= 0, got "
                                    f"{duration}.", parameter="duration")
+        limit = MAX_RUN_BYTES if max_bytes is None else Number(
+            0.0, low_open=True, unit="bytes")("max_bytes", max_bytes)
         t0 = float(stream_t[0])
         end = float(stream_t[-1] if duration is None else t0 + duration)
         # Enough steps that the last reading is delivered and stepped on at least once.
@@ -332,7 +336,7 @@ class Retargeter:
         tick_count = (_count(np.floor((float(stream_t[-1]) - t0 + 1e-9) * hpe_rate) + 1)
                       if hpe_rate is not None else 0)
         _check_run_size(step_count, tick_count, self.robot.nq, stream_t, self.control_rate,
-                        hpe_rate, MAX_RUN_BYTES if max_bytes is None else max_bytes)
+                        hpe_rate, limit)
         # A recording starts afresh: no filter state, calibration or targets of an earlier
         # stream (the 1-euro filter would refuse its earlier time stamps). The
         # configuration stays where it is.
@@ -405,7 +409,11 @@ class Retargeter:
         skipped["duplicate_time"] += dropped
         settings = dict(self.settings, hpe_rate=hpe_rate, duration=end - t0,
                         frames_read=int(keypoints.shape[0]),
-                        readings_delivered=int(len(delivered_t)),
+                        # Readings fed to update(), and those of the stream the steps
+                        # ended before (a duration, a slow control rate): frames read =
+                        # used + skipped + not reached (before any --hpe-rate resampling).
+                        readings_delivered=next_reading,
+                        readings_not_reached=int(len(delivered_t) - next_reading),
                         readings_used=stats.used,
                         readings_skipped_non_finite=stats.skipped_non_finite,
                         skipped_readings=skipped,
@@ -463,7 +471,10 @@ def _check_run_size(steps: int | float, ticks: int | float, nq: int, hpe_t: np.n
     per_step = 8 * (nq + 4 * NUM_KEYPOINTS * 3 + 2 * 12 + 2)
     # Per HPE tick: its time, its reading's index and the reading itself.
     per_tick = 8 * (2 + NUM_KEYPOINTS * 3)
-    needed = steps * per_step + ticks * per_tick
+    # The summary's error samples (metrics.sample_indices) over the steps' span: a time
+    # and two indices each.
+    samples = (steps - 1) / control_rate * ERROR_SAMPLE_RATE + 1
+    needed = steps * per_step + ticks * per_tick + samples * 24
     if needed <= limit:
         return
     span = float(hpe_t[-1]) - float(hpe_t[0])
@@ -471,7 +482,9 @@ def _check_run_size(steps: int | float, ticks: int | float, nq: int, hpe_t: np.n
     raise RunTooLarge(
         f"This run would take {needed / 2**30:.3g} GiB, over the limit of "
         f"{limit / 2**30:.3g} GiB: {steps:.3g} control steps at {control_rate:g} Hz"
-        f"{resampled}, for time stamps spanning {span:.6g} s (from {hpe_t[0]:.6g} to "
+        f"{resampled} and {samples:.3g} error samples at {ERROR_SAMPLE_RATE:g} Hz over the "
+        f"steps' {(steps - 1) / control_rate:.3g} s, for time stamps spanning {span:.6g} s "
+        f"(from {hpe_t[0]:.6g} to "
         f"{hpe_t[-1]:.6g} s). Check the time stamps and the rates (--fps, --hpe-rate, "
         "--control-rate on the command line); for a run this long, raise the limit with "
         "run(max_bytes=...) or qpretarget.retarget.MAX_RUN_BYTES.")

@@ -107,16 +107,27 @@ class Number(Check):
 
 
 class Integer(Check):
-    """An integer >= ``minimum`` (an integral float such as 2.0 is taken as 2)."""
+    """An integer >= ``minimum`` and, when given, <= ``maximum`` (an integral float such as
+    2.0 is taken as 2). A count of work per step needs a maximum: a huge one would make
+    the first step never return.
 
-    def __init__(self, minimum: int, hint: str = ""):
-        self.minimum, self.hint = minimum, hint
+    Example:
+        >>> Integer(1, maximum=10)("iterations", 3.0)
+        3
+    """
+
+    def __init__(self, minimum: int, hint: str = "", maximum: int | None = None):
+        self.minimum, self.hint, self.maximum = minimum, hint, maximum
 
     def __call__(self, name: str, value: Any) -> int:
         integral = (isinstance(value, numbers.Integral)
-                    or (isinstance(value, numbers.Real) and float(value).is_integer()))
-        if isinstance(value, (bool, np.bool_)) or not integral or int(value) < self.minimum:
-            raise check_failure(name, f"an integer >= {self.minimum}", value, self.hint)
+                    or (isinstance(value, numbers.Real) and math.isfinite(value)
+                        and float(value).is_integer()))
+        if (isinstance(value, (bool, np.bool_)) or not integral or int(value) < self.minimum
+                or (self.maximum is not None and int(value) > self.maximum)):
+            requirement = (f"an integer >= {self.minimum}" if self.maximum is None
+                           else f"an integer in [{self.minimum}, {self.maximum}]")
+            raise check_failure(name, requirement, value, self.hint)
         return int(value)
 
 

@@ -466,7 +466,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _retarget(args: argparse.Namespace) -> int:
     from ..io import read_keypoints
-    from ..metrics import format_summary
+    from ..metrics import format_summary, summarize
     from .plots import plot_finger_errors
 
     output = Path(args.output)
@@ -481,13 +481,15 @@ def _retarget(args: argparse.Namespace) -> int:
     result, summary, wall = _run(config, sequence.t, sequence.keypoints, hpe_rate,
                                  progress=None if not args.quiet else False)
     result.settings.update(input=str(args.input))
-    if result.settings["readings_used"] == 0:
-        raise InvalidKeypoints(_nothing_used(args.input, result.settings))
     if sequence.duplicates_dropped:
-        # Frames the reader dropped for a repeated time stamp count with the run's.
+        # Frames the reader dropped for a repeated time stamp count with the run's, in
+        # the summary as in the settings.
         result.settings["skipped_readings"]["duplicate_time"] += sequence.duplicates_dropped
         result.settings["readings_skipped"] += sequence.duplicates_dropped
         result.settings["frames_read"] += sequence.duplicates_dropped
+        summary = summarize(result)
+    if result.settings["readings_used"] == 0:
+        raise InvalidKeypoints(_nothing_used(args.input, result.settings))
     path = result.save(args.output)
     print(format_summary(summary))
     print(format_skipped(result.settings))
@@ -500,7 +502,21 @@ def _retarget(args: argparse.Namespace) -> int:
             dict(summary.as_dict(), skipped_readings=result.settings["skipped_readings"]),
             indent=2) + "\n")
         print(f"wrote {args.json}")
+    _refuse_mostly_failed(summary, result.settings, config)
     return 0
+
+
+def _refuse_mostly_failed(summary, settings: dict, config) -> None:
+    """Exit non-zero (after the outputs are written) when most QP solves of the run failed:
+    the robot then held still at each, and rc 0 would pass a frozen run for a result."""
+    steps = int(settings.get("controller_stats", {}).get("steps", 0))
+    solves = steps * int(getattr(config.controller_config, "iterations", 1) or 1)
+    failed = summary.failed_solves or 0
+    if solves and failed > solves / 2:
+        raise InvalidParameter(
+            f"{failed} of {solves} QP solves failed, so the robot held still at most steps "
+            "and the results written are not a retargeting. Check --solver and the "
+            "solver_options of --config, or try another --controller.")
 
 
 def _bench_step(args: argparse.Namespace) -> int:

@@ -161,6 +161,10 @@ class CouplingLawSetting(Check):
 
 
 
+#: The most QP iterations a control step may run: 1000 solves take about 0.1 s on the
+#: Shadow hand, already ten control periods at 100 Hz; more would only make a step hang.
+MAX_ITERATIONS = 1000
+
 _FRACTION_HINT = "the fraction of the task error each QP iteration removes; 1 removes it all"
 
 
@@ -176,7 +180,8 @@ class QPConfig(Config):
             (``daqp``, ``osqp``, ``proxqp``, ``quadprog``, ...).
         gain: Task gain :math:`\alpha \in (0, 1]`: the fraction of the error each
             iteration removes (1 = dead-beat, mink's default).
-        iterations: QP iterations (re-linearisations) per control step, >= 1. It may be
+        iterations: QP iterations (re-linearisations) per control step, in [1,
+            :data:`MAX_ITERATIONS`] (1000). It may be
             assigned on a built controller (``controller.iterations = 3``).
         tip_cost: Fingertip task cost, > 0 [cost]/[m].
         dip_cost: DIP task cost, >= 0 [cost]/[m] (0 leaves the DIPs out).
@@ -246,7 +251,8 @@ class QPConfig(Config):
 
     solver: str = setting("daqp", Text("a name in qpsolvers.available_solvers, e.g. daqp"))
     gain: float = setting(1.0, Number(0.0, 1.0, low_open=True, hint=_FRACTION_HINT))
-    iterations: int = setting(1, Integer(1, "QP iterations per control step"))
+    iterations: int = setting(1, Integer(1, "QP iterations per control step",
+                                         maximum=MAX_ITERATIONS))
     tip_cost: float = setting(1.0, Number(0.0, low_open=True, unit="cost/m"))
     dip_cost: float = setting(0.1, Number(0.0, unit="cost/m", hint="0 leaves the DIPs out"))
     posture_cost: float = setting(1e-3, Number(0.0, unit="cost/rad",

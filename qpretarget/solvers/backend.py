@@ -328,6 +328,10 @@ class QPBackend(abc.ABC):
     #: another object's identity): copying sets them to None in the original *and* the
     #: copy, so both start their next solve the same way (see :meth:`__getstate__`).
     fresh_on_copy: tuple[str, ...] = ()
+    #: The option names the back-end reads, when it ignores any other (so that
+    #: :func:`~qpretarget.solvers.make_backend` refuses an unknown one); None when the
+    #: solver itself refuses what it does not know.
+    option_names: ClassVar[frozenset[str] | None] = None
 
     def __init__(self, **options: Any):
         self.options = dict(options)

@@ -42,6 +42,7 @@ class ProxqpBackend(QPBackend):
     # workspace. qp-hierarchy on the real stream (control/hierarchy.py): step median
     # 0.64 ms, p99 11.5 ms, 1.4 % of steps over 10 ms, 0.12 % of solves failed.
     capabilities = Capabilities(real_time=True, warm_start=True, kept_workspace="_qp")
+    option_names = frozenset({"eps_abs", "eps_rel", "max_iter"})
 
     def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 0.0, max_iter: int = 1000,
                  **options: Any):

@@ -367,6 +367,51 @@ def make_backend(solver: str, persistent: bool = True, **options: Any) -> QPBack
     from .qpsolvers_backend import QpsolversBackend
 
     cls = backend_class(solver, persistent)
-    if cls is QpsolversBackend:
-        return QpsolversBackend(solver, **options)
-    return cls(**options)
+
+    def build() -> QPBackend:
+        try:
+            return (QpsolversBackend(solver, **options) if cls is QpsolversBackend
+                    else cls(**options))
+        except (TypeError, ValueError, KeyError) as error:
+            raise _bad_options(solver, options, f"{type(error).__name__}: {error}") from None
+
+    known = getattr(cls, "option_names", None)
+    if known is not None and set(options) - known:
+        raise _bad_options(solver, options, (
+            f"it reads {', '.join(sorted(known))}, not {', '.join(sorted(set(options) - known))}"
+            if known else "it takes no settings"))
+    if options:
+        # Options are the back-end's own: a name it does not know, or a value it cannot
+        # solve with, shows only in a solve (each one failing, held). Try them once, on
+        # a back-end of their own, so that they are refused here instead.
+        _trial_solve(build(), solver, options)
+    return build()
+
+
+def _bad_options(solver: str, options: Mapping[str, Any], why: str) -> InvalidParameter:
+    return InvalidParameter(
+        f"{{option}} {dict(options)!r}: the {solver} back-end does not solve with them "
+        f"({why}). Give the {solver} solver's own setting names and values (see its "
+        "documentation), or leave them out.", parameter="solver_options")
+
+
+def _trial_solve(backend: QPBackend, solver: str, options: Mapping[str, Any]) -> None:
+    """Solve a small QP with every kind of row the back-end takes (each kind may take
+    another path through the solver), refusing the options when one fails."""
+    import numpy as np
+
+    H, c = np.diag([2.0, 1.0, 1.0]), np.array([1.0, -1.0, 0.5])
+    lower, upper = -np.ones(3), np.ones(3)
+    rows: dict[str, Any] = {}
+    if backend.capabilities.inequalities:
+        rows.update(G=np.array([[1.0, 1.0, 0.0]]), h=np.array([0.5]))
+    if backend.capabilities.equalities:
+        rows.update(A=np.array([[0.0, 0.0, 1.0]]), b=np.array([0.1]))
+    for problem in ({}, rows) if rows else ({},):
+        try:
+            result = backend.solve(H, c, lower, upper, **problem)
+        except Exception as error:  # a back-end's own error for its own settings
+            raise _bad_options(solver, options, f"{type(error).__name__}: {error}") from None
+        if not result.found:
+            raise _bad_options(solver, options, "a trial solve of a 3-variable QP failed: "
+                               f"{result.status or 'no solution'}")
