@@ -31,6 +31,7 @@ import math
 import os
 import stat
 import zipfile
+import zlib
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -269,8 +270,9 @@ def read_npz(path: str | Path, names: Iterable[str], budget: ReadBudget,
                     with archive.open(info) as member:
                         arrays[key] = _read_npy(member, info.file_size, f"{path}: '{key}'")
     except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError,
-            NotImplementedError, RuntimeError) as error:
-        # RuntimeError: an encrypted member; NotImplementedError: an unknown compression.
+            NotImplementedError, RuntimeError, zlib.error) as error:
+        # RuntimeError: an encrypted member; NotImplementedError: an unknown compression;
+        # zlib.error: a damaged deflate stream.
         raise InvalidInputFile(
             f"{path} cannot be read as an .npz archive ({type(error).__name__}: {error}). "
             "Save it with numpy.savez, without object arrays.") from None
@@ -280,10 +282,16 @@ def read_npz(path: str | Path, names: Iterable[str], budget: ReadBudget,
 def _read_npy(member, stated_size: int, label: str) -> np.ndarray:
     """One ``.npy`` member, its data no larger than its header says and its zip header
     states (the budget has taken the latter)."""
-    version = np.lib.format.read_magic(member)
-    reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-              else np.lib.format.read_array_header_2_0)
-    shape, fortran, dtype = reader(member)
+    try:
+        version = np.lib.format.read_magic(member)
+        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                  else np.lib.format.read_array_header_2_0)
+        shape, fortran, dtype = reader(member)
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError):
+        raise  # the archive's own damage, reported as such by read_npz
+    except Exception as error:  # numpy parses the header text: any error means damage
+        raise InvalidInputFile(f"{label}: its .npy header cannot be read "
+                               f"({type(error).__name__}: {error}).") from None
     if dtype.hasobject or dtype.kind not in _ARRAY_KINDS or dtype.itemsize == 0:
         raise InvalidInputFile(
             f"{label} holds {dtype} values; a keypoint file holds numbers, flags and "
@@ -295,7 +303,7 @@ def _read_npy(member, stated_size: int, label: str) -> np.ndarray:
             f"{label}: its header says {shape} {dtype} values ({_size(nbytes)}) but the "
             f"member holds {_size(stated_size)}: the file is damaged (a lying header).")
     buffer = np.empty(nbytes, dtype=np.uint8)
-    view, filled = memoryview(buffer), 0
+    view, filled = buffer.data, 0
     while filled < nbytes:
         chunk = member.read(min(nbytes - filled, 1 << 20))
         if not chunk:

@@ -86,9 +86,9 @@ class _SafeUnpickler(pickle.Unpickler):
     shape says, of a numeric type; ``_frombuffer`` of a buffer the pickle holds.
     """
 
-    def __init__(self, file, budget: ReadBudget) -> None:
+    def __init__(self, file, budget: ReadBudget | None = None) -> None:
         super().__init__(file)
-        self._budget = budget
+        self._budget = ReadBudget("the pickle") if budget is None else budget
 
     def find_class(self, module: str, name: str):
         if (module, name) not in _SAFE_GLOBALS:
@@ -113,7 +113,7 @@ class _SafeUnpickler(pickle.Unpickler):
                                  "rebuilt from its data only")
         return _BoundedArray.__new__(_BoundedArray, (0,), np.uint8)._with_budget(self._budget)
 
-    def _frombuffer(self, buffer: object, dtype: object, shape: object,
+    def _frombuffer(self, buffer: object, dtype: object, shape: Any,
                     order: object) -> np.ndarray:
         if not isinstance(buffer, (bytes, bytearray, memoryview)):
             raise _RefusedPickle("numpy's _frombuffer of something that is not bytes")
@@ -146,7 +146,8 @@ class _BoundedArray(np.ndarray):
     def __setstate__(self, state: Any) -> None:
         if not (isinstance(state, tuple) and len(state) in (4, 5)):
             raise _RefusedPickle("an array state of an unknown form")
-        shape, dtype, data = state[-4], _checked_dtype(state[-3]), state[-1]
+        shape: Any = state[-4]
+        dtype, data = _checked_dtype(state[-3]), state[-1]
         if not isinstance(data, (bytes, bytearray)):
             raise _RefusedPickle("an array whose data is not bytes")
         count = math.prod(shape) if _is_shape(shape) else -1
@@ -154,7 +155,8 @@ class _BoundedArray(np.ndarray):
             raise _RefusedPickle(f"an array of shape {shape!r} whose data holds {len(data)} "
                                  "bytes (a lying shape)")
         self._budget.take(len(data), "an array")
-        super().__setstate__((*state[:-3], dtype, *state[-2:]))
+        checked: Any = (*state[:-3], dtype, *state[-2:])
+        super().__setstate__(checked)
 
 
 def _is_shape(shape: object) -> bool:
@@ -162,7 +164,7 @@ def _is_shape(shape: object) -> bool:
 
 
 def _is_empty_shape(shape: object) -> bool:
-    return _is_shape(shape) and math.prod(shape) == 0  # type: ignore[arg-type]
+    return _is_shape(shape) and math.prod(shape) == 0  # type: ignore[call-overload]
 
 
 def _checked_dtype(spec: object, align: object = False, copy: object = True) -> np.dtype:

@@ -171,7 +171,7 @@ def as_float_array(values: object, what: str = "keypoints") -> np.ndarray:
         The keypoints are complex numbers; key
     """
     if isinstance(values, np.ma.MaskedArray) and values.dtype.kind in "fiub":
-        values = values.astype(float).filled(np.nan)
+        values = np.ma.filled(values.astype(float), np.nan)
     array = values if type(values) is np.ndarray else np.asarray(values)
     kind = array.dtype.kind
     if kind == "f" and array.dtype.itemsize == 8:

@@ -268,7 +268,7 @@ class KeypointMap:
         if path.suffix.lower() in (".yml", ".yaml"):
             return cls.from_dex_retargeting(path)
         try:
-            data = read_json_file(path, "Keypoint map")
+            data: Any = read_json_file(path, "Keypoint map")
         except InvalidInputFile as error:
             raise InvalidKeypointMap(str(error)) from None
         return cls.from_dict(data, source=str(path))
@@ -277,11 +277,11 @@ class KeypointMap:
 def _check_entry(name: str, spec: Mapping[str, Any], source: str) -> None:
     """Refuse a map entry whose site or body is not a name, or whose offset is not three
     finite numbers, before any of it reaches MuJoCo or numpy."""
-    for field in ("site", "body"):
-        if field in spec and not (isinstance(spec[field], str) and spec[field]):
+    for kind in ("site", "body"):
+        if kind in spec and not (isinstance(spec[kind], str) and spec[kind]):
             raise InvalidKeypointMap(
-                f"Keypoint {name!r} in {source}: its {field} must be a {field}'s name (a "
-                f"string), got {spec[field]!r}.")
+                f"Keypoint {name!r} in {source}: its {kind} must be a {kind}'s name (a "
+                f"string), got {spec[kind]!r}.")
     offset = spec.get("offset", (0.0, 0.0, 0.0))
     if isinstance(offset, np.ndarray):
         offset = offset.tolist()

@@ -326,8 +326,8 @@ class Retargeter:
         if duration is not None and not (math.isfinite(duration) and duration >= 0):
             raise InvalidParameter(f"{{option}} must be a finite number of seconds >= 0, got "
                                    f"{duration}.", parameter="duration")
-        limit = MAX_RUN_BYTES if max_bytes is None else Number(
-            0.0, low_open=True, unit="bytes")("max_bytes", max_bytes)
+        limit = float(MAX_RUN_BYTES if max_bytes is None else Number(
+            0.0, low_open=True, unit="bytes")("max_bytes", max_bytes) or 0.0)
         t0 = float(stream_t[0])
         end = float(stream_t[-1] if duration is None else t0 + duration)
         # Enough steps that the last reading is delivered and stepped on at least once.
@@ -464,7 +464,7 @@ def _count(value: float) -> int | float:
 
 
 def _check_run_size(steps: int | float, ticks: int | float, nq: int, hpe_t: np.ndarray,
-                    control_rate: float, hpe_rate: float | None, limit: int) -> None:
+                    control_rate: float, hpe_rate: float | None, limit: float) -> None:
     """Refuse a run whose logs and resampled readings would take more than ``limit``
     bytes, before anything is allocated."""
     # Per step: q, four (21, 3) logs, two (4, 3) palm logs, the time and the step time.

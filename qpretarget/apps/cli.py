@@ -572,6 +572,8 @@ def _bench_robust(args: argparse.Namespace) -> int:
                                "stream`, not of `bench robust`.")
     model = args.model or DEFAULT_MODEL
     started = time.perf_counter()
+    if args.files is not None:
+        return _bench_files(args)
     if args.soak is not None:
         fuzz_only = [flag for flag, given in (("--frames", args.frames is not None),
                                               ("--quick", args.quick)) if given]
@@ -614,6 +616,31 @@ def _bench_robust(args: argparse.Namespace) -> int:
     print(f"wall time {time.perf_counter() - started:.1f} s")
     if args.check and found:
         print("--check: " + "; ".join(found), file=sys.stderr)
+        return 1
+    return 0
+
+
+def _bench_files(args: argparse.Namespace) -> int:
+    """``bench robust --files N``: the file fuzzing of :mod:`qpretarget.apps.fuzz_files`."""
+    from .bench import write_json
+    from .fuzz_files import files_faults, format_files_report, fuzz_files
+
+    others = [flag for flag, given in (
+        ("--soak", args.soak is not None), ("--frames", args.frames is not None),
+        ("--controller", args.controller), ("--solver", args.solver)) if given]
+    if others:
+        raise InvalidParameter(f"{', '.join(others)}: options of the reading fuzz and soak "
+                               "runs; a --files run takes --files N, --seed and --json.")
+    print(f"qpretarget bench robust --files {args.files}: seeded broken input files (seed "
+          f"{args.seed}) through `qpretarget retarget`, in this process")
+    report = fuzz_files(args.files, seed=args.seed, progress=None)
+    print(format_files_report(report))
+    if args.json:
+        print(f"wrote {write_json(report, args.json)}")
+    found = files_faults(report)
+    print(f"wall time {report['wall_s']:.1f} s")
+    if found:
+        print("--files: " + "; ".join(found), file=sys.stderr)
         return 1
     return 0
 
@@ -1064,6 +1091,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "soak)")
     robust.add_argument("--window", type=_positive_int, default=robust_window,
                         help="steps per soak window")
+    robust.add_argument("--files", type=_positive_int, default=None, metavar="N",
+                        help="instead: N seeded broken and hostile input files (truncated, "
+                        "bit-flipped, lying headers, zip bombs, crafted pickles, deep JSON) "
+                        "through `qpretarget retarget`, counting refusals, runs and "
+                        "tracebacks, with the peak memory; exit 1 on any traceback "
+                        "(default: no file fuzzing)")
     robust.add_argument("--check", action="store_true",
                         help="exit 1 when a cell is not built or has an exception out of "
                         "update/step, a non-finite output or a limit violation, or a "

@@ -28,7 +28,7 @@ class QuadprogBackend(QPBackend):
     # real stream (control/hierarchy.py): step median 0.53 ms, p99 8.9 ms, 0.5 % of steps
     # over 10 ms, no failed solve.
     capabilities = Capabilities(exact=True, real_time=True)
-    option_names: frozenset[str] = frozenset()  # quadprog's solve takes no settings
+    option_names = frozenset()  # quadprog's solve takes no settings
 
     def __init__(self, **options: Any):
         super().__init__(**options)
