@@ -307,9 +307,10 @@ def flags(values: object, label: str, error: type[Exception] = InvalidInputFile)
     else:
         raise error(f"{label} must hold flags (true/false or 1/0), got {array.dtype} values.")
     if bad.any():
-        k = np.unravel_index(int(np.argmax(bad)), array.shape) if array.ndim else ()
+        k = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), array.shape))
+        index = f"[{', '.join(map(str, k))}]" if k else ""
         raise error(f"{label} must hold flags (true/false, 1/0 or yes/no), but "
-                    f"{label.split(': ')[-1]}{list(k) if k else ''} = {array[k]!r}.")
+                    f"{label.split(': ')[-1]}{index} = {array[k].item()!r}.")
     return array.astype(bool)
 
 
@@ -466,8 +467,9 @@ def read_keypoints(path: str | Path, fps: float | None = None, *, trust_pickle: 
             f"No keypoint file at {path} (resolved to {path.resolve()}). Check the path; "
             "relative paths start from the current directory."
         )
-    if not path.is_file():
+    if path.is_dir():
         raise InvalidInputFile(f"{path} is a directory, not a keypoint file.")
+    check_regular_file(path)  # a FIFO or a device would never end
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return _read_npz(path, fps, duplicate_times)

@@ -53,7 +53,7 @@ from ..settings import (
     setting,
 )
 from ..solvers.backend import clip
-from ..solvers.registry import installed_solvers
+from ..solvers.registry import check_backend_options, installed_solvers
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask, TendonCouplingTask
 from ..tasks.coupling_law import CouplingLaw, LinearCouplingLaw, PolynomialCouplingLaw
@@ -365,6 +365,8 @@ class QPController(Controller):
         self.backend_options = dict(config.solver_options)
         if config.solver == "daqp" and config.persistent:
             self.backend_options.setdefault("warm_start", self.daqp_warm_start)
+        if config.solver_options:  # the user's: refused now, not in every solve
+            check_backend_options(config.solver, config.persistent, **self.backend_options)
         gain, lm_damping, frame = config.gain, config.lm_damping, self.point_frame
         model = robot.model
         self.configuration = mink.Configuration(model)

@@ -35,6 +35,7 @@ from .registry import DeclaredValues as DeclaredValues
 from .registry import SolverNames as SolverNames
 from .registry import backend_capabilities as backend_capabilities
 from .registry import backend_class as backend_class
+from .registry import check_backend_options as check_backend_options
 from .registry import installed_solvers as installed_solvers
 from .registry import make_backend as make_backend
 from .registry import register_backend as register_backend
@@ -55,6 +56,7 @@ __all__ = [
     "SolverNames",
     "backend_capabilities",
     "backend_class",
+    "check_backend_options",
     "installed_solvers",
     "make_backend",
     "register_backend",

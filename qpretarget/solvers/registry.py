@@ -380,12 +380,30 @@ def make_backend(solver: str, persistent: bool = True, **options: Any) -> QPBack
         raise _bad_options(solver, options, (
             f"it reads {', '.join(sorted(known))}, not {', '.join(sorted(set(options) - known))}"
             if known else "it takes no settings"))
-    if options:
-        # Options are the back-end's own: a name it does not know, or a value it cannot
-        # solve with, shows only in a solve (each one failing, held). Try them once, on
-        # a back-end of their own, so that they are refused here instead.
-        _trial_solve(build(), solver, options)
     return build()
+
+
+def check_backend_options(solver: str, persistent: bool = True, **options: Any) -> None:
+    """Refuse ``options`` the back-end of ``solver`` cannot solve with, before any solve.
+
+    Options are the back-end's own: a name it does not know, or a value it cannot solve
+    with, would show only in the solves, each one failing (and held). So they are tried
+    once here, on a back-end of their own, on a small QP with each kind of row the
+    back-end takes; and where a back-end ignores names it does not read
+    (:attr:`~qpretarget.solvers.backend.QPBackend.option_names`), those are refused.
+
+    Raises:
+        InvalidParameter: About ``solver_options``, saying what the back-end made of them.
+
+    Example:
+        >>> check_backend_options("daqp", iter_limit=100)
+        >>> try:
+        ...     check_backend_options("daqp", no_such_setting=1)
+        ... except InvalidParameter as error:
+        ...     print(error.parameter)
+        solver_options
+    """
+    _trial_solve(make_backend(solver, persistent, **options), solver, options)
 
 
 def _bad_options(solver: str, options: Mapping[str, Any], why: str) -> InvalidParameter:
