@@ -29,7 +29,7 @@ from qpretarget.exceptions import (
     RunTooLarge,
 )
 from qpretarget.filters import OneEuroFilter
-from qpretarget.io import flags, read_keypoints
+from qpretarget.io import read_keypoints
 from qpretarget.retarget import Retargeter
 from qpretarget.solvers import make_backend
 from qpretarget.synth import sample_hpe, slow_trajectory
@@ -109,6 +109,8 @@ def test_a_string_that_is_no_flag_is_refused_by_name(tmp_path, stream):
     np.savez(path, keypoints=frames, t=t, valid=np.array(["yes"] * (len(t) - 1) + ["maybe"]))
     with pytest.raises(InvalidInputFile, match=r"valid\[12\] = .*maybe"):
         read_keypoints(path)
+    from qpretarget.io import flags
+
     assert flags(np.array([1, 0, 1]), "valid").tolist() == [True, False, True]
     with pytest.raises(InvalidInputFile, match="valid"):
         flags(np.array([2, 0]), "valid")
