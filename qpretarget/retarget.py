@@ -474,7 +474,8 @@ def _check_run_size(steps: int | float, ticks: int | float, nq: int, hpe_t: np.n
     # The summary's error samples (metrics.sample_indices) over the steps' span: a time
     # and two indices each.
     samples = (steps - 1) / control_rate * ERROR_SAMPLE_RATE + 1
-    needed = steps * per_step + ticks * per_tick + samples * 24
+    # As floats: at a control rate of 1e308 Hz the counts overflow a float (inf, refused).
+    needed = float(steps) * per_step + float(ticks) * per_tick + samples * 24
     if needed <= limit:
         return
     span = float(hpe_t[-1]) - float(hpe_t[0])

@@ -208,13 +208,14 @@ def test_a_lying_npy_header_is_refused_before_allocating(tmp_path):
 
 def _zip_bomb(path, zeros: int, stated: int) -> None:
     """A one-member .npz whose keypoints decompress to ``zeros`` bytes, its zip headers
-    stating ``stated``."""
+    stating ``stated`` (and the CRC of that many)."""
     frames = zeros // (21 * 3 * 8)
     header = _npy(f"{{'descr': '<f8', 'fortran_order': False, 'shape': ({frames}, 21, 3), }}",
                   b"")
     squeeze = zlib.compressobj(9, zlib.DEFLATED, -15)
     body = squeeze.compress(header) + squeeze.compress(b"\x00" * zeros) + squeeze.flush()
-    crc = zlib.crc32(b"\x00" * zeros, zlib.crc32(header))
+    # The CRC of what the headers state, so that a lying size reads as a whole member.
+    crc = zlib.crc32((header + b"\x00" * zeros)[:stated])
     name = b"keypoints.npy"
     local = struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, 8, 0, 0, crc, len(body), stated,
                         len(name), 0) + name
@@ -225,8 +226,10 @@ def _zip_bomb(path, zeros: int, stated: int) -> None:
     path.write_bytes(local + body + central + end)
 
 
-@pytest.mark.parametrize("stated", ["honest", 1000, 0])
-def test_a_zip_bomb_is_refused_whatever_its_headers_say(tmp_path, monkeypatch, stated):
+@pytest.mark.parametrize(("stated", "why"), [
+    ("honest", "over the bound of 1 MiB"), (1000, "lying header"),
+    (0, "header cannot be read")])
+def test_a_zip_bomb_is_refused_whatever_its_headers_say(tmp_path, monkeypatch, stated, why):
     monkeypatch.setattr(bounds, "MAX_INPUT_BYTES", 2**20)
     path = tmp_path / "bomb.npz"
     zeros = 8 * 2**20  # 8 MB from 8 KB, against a bound of 1 MB
@@ -234,7 +237,7 @@ def test_a_zip_bomb_is_refused_whatever_its_headers_say(tmp_path, monkeypatch, s
     assert path.stat().st_size < 20_000
     tracemalloc.start()
     try:
-        with pytest.raises(InvalidInputFile):
+        with pytest.raises(InvalidInputFile, match=why):
             read_keypoints(path)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -271,6 +274,8 @@ def test_a_slow_control_rate_counts_the_summarys_samples(tmp_path, capsys, strea
     _one_line_error(err, "1e+09 error samples at 10 Hz", "--control-rate")
     with pytest.raises(RunTooLarge):
         Retargeter("shadow_hand", control_rate=1e-8).run(t, frames)
+    with pytest.raises(RunTooLarge):  # steps beyond a float (found by the file fuzz)
+        Retargeter("shadow_hand", control_rate=1e308).run(t, frames)
 
 
 # ---- item 6: no unbounded values -------------------------------------------------------
