@@ -45,7 +45,8 @@ from typing import Any, Literal
 
 import yaml  # type: ignore[import-untyped, unused-ignore]
 
-from .exceptions import InvalidKeypointMap
+from .bounds import ReadBudget, read_bytes
+from .exceptions import InputFileNotFound, InvalidInputFile, InvalidKeypointMap
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
 from .urdf import urdf_links
 
@@ -226,13 +227,15 @@ def _error(label: str, what: str) -> InvalidKeypointMap:
 def _load(path: Path) -> dict[str, Any]:
     """The ``retargeting`` mapping of a YAML file."""
     try:
-        with open(path, encoding="utf-8") as stream:
-            data = yaml.safe_load(stream)
-    except FileNotFoundError:
+        # A regular file within the input bound (a FIFO would hang the read).
+        data = yaml.safe_load(read_bytes(path, ReadBudget(path)).decode("utf-8"))
+    except InputFileNotFound:
         raise InvalidKeypointMap(
             f"No such file: the dex-retargeting config {str(path)!r} (resolved to "
             f"{path.resolve()}) does not exist.") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+    except InvalidInputFile as error:
+        raise _error(str(path), str(error).rstrip(".")) from None
+    except (UnicodeDecodeError, yaml.YAMLError, RecursionError) as error:
         raise _error(str(path), f"it is not readable YAML ({error})") from None
     if not isinstance(data, Mapping) or not isinstance(data.get("retargeting"), Mapping):
         raise _error(str(path), "it needs a top-level 'retargeting:' mapping")

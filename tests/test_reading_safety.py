@@ -527,3 +527,15 @@ def test_the_run_budget_is_restored_after_a_fuzz(tmp_path):
     fuzz_files(2, seed=0, folder=tmp_path)
     assert retarget.MAX_RUN_BYTES == before
     assert RetargeterConfig().controller  # the module is left usable
+
+
+def test_a_dex_retargeting_config_that_is_a_fifo_is_refused(tmp_path):
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs on this system")
+    from qpretarget.exceptions import InvalidKeypointMap
+    from qpretarget.models import KeypointMap
+
+    fifo = tmp_path / "config.yml"
+    os.mkfifo(fifo)
+    with pytest.raises(InvalidKeypointMap, match="not a regular file"):
+        KeypointMap.from_dex_retargeting(fifo)  # opening it would wait for a writer
