@@ -181,7 +181,7 @@ def _zip_bomb(data: bytes, fmt: str, rng: random.Random) -> bytes:
     deflated = zlib.compressobj(9, zlib.DEFLATED, -15)
     body = deflated.compress(header) + deflated.flush(zlib.Z_SYNC_FLUSH)
     body += _zip_bomb_member(uncompressed)
-    stated = rng.choice((len(header) + frames * 504, 1000, 2**40, 0))
+    stated = rng.choice((len(header) + uncompressed, 1000, 2**40, 0))
     crc = _zeros_crc(header, uncompressed) if rng.random() < 0.5 else rng.randrange(2**32)
     return _raw_zip("keypoints.npy", body, stated, crc=crc)
 
