@@ -20,8 +20,8 @@ Example:
     >>> try:
     ...     budget.take(600, "'t'")
     ... except InputTooLarge as error:
-    ...     print(str(error)[:60])
-    hand.npz: 't' would take the bytes read past 1200 B, over t
+    ...     print(str(error)[:53])
+    hand.npz: 't' would take the bytes read past 1.17 KiB
 """
 
 from __future__ import annotations
