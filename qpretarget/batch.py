@@ -155,6 +155,9 @@ def retarget_sequence(sequence: KeypointSequence, output: str | Path, config,
         result.settings["skipped_readings"]["duplicate_time"] += sequence.duplicates_dropped
         result.settings["readings_skipped"] += sequence.duplicates_dropped
         result.settings["frames_read"] += sequence.duplicates_dropped
+        from .metrics import summarize
+
+        summary = summarize(result)  # the summary line counts them too
     result.save(output)  # whole or not at all (RetargetResult.save)
     return result, summary, wall
 

@@ -214,6 +214,9 @@ class Summary:
     """Times the HPE frame's calibration was taken again (its first reading an outlier)."""
     coupled_joints: int = 0
     """The model's coupled joints (joint equalities, URDF mimic joints)."""
+    readings_not_reached: int = 0
+    """Readings of the stream after the run's last step (a ``duration`` or a control rate
+    that ends the run first): neither used nor skipped."""
 
     def as_dict(self) -> dict:
         """The summary as a plain dict (for JSON)."""
@@ -297,6 +300,7 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
         if "coupling_residual" in result.extra else 0.0,
         recalibrations=int(result.settings.get("recalibrations", 0)),
         coupled_joints=int(result.settings.get("coupled_joints", 0)),
+        readings_not_reached=int(result.settings.get("readings_not_reached", 0)),
     )
 
 
@@ -307,7 +311,9 @@ def format_summary(summary: Summary) -> str:
         f"{summary.duration_s:.1f} s, readings used {summary.readings_used}, "
         f"skipped {summary.readings_skipped}"
         + (f", calibration taken again {summary.recalibrations}x (its reading an outlier)"
-           if summary.recalibrations else ""),
+           if summary.recalibrations else "")
+        + (f", not reached {summary.readings_not_reached} (after the last step)"
+           if summary.readings_not_reached else ""),
         f"  error (mean, 10 Hz)   all joints {summary.all_joints_mm:7.2f} mm   "
         f"fingertips {summary.fingertips_mm:7.2f} mm   DIPs "
         + (f"{summary.dips_mm:7.2f} mm" if np.isfinite(summary.dips_mm) else "none mapped"),

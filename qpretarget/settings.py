@@ -44,6 +44,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from .atomic_files import write_text_atomic
+from .bounds import ReadBudget, load_json, read_bytes
 from .exceptions import InputFileNotFound, InvalidInputFile, InvalidParameter
 
 __all__ = ["Check", "Choice", "Config", "Data", "Flag", "Integer", "Number", "Text",
@@ -107,16 +108,27 @@ class Number(Check):
 
 
 class Integer(Check):
-    """An integer >= ``minimum`` (an integral float such as 2.0 is taken as 2)."""
+    """An integer >= ``minimum`` and, when given, <= ``maximum`` (an integral float such as
+    2.0 is taken as 2). A count of work per step needs a maximum: a huge one would make
+    the first step never return.
 
-    def __init__(self, minimum: int, hint: str = ""):
-        self.minimum, self.hint = minimum, hint
+    Example:
+        >>> Integer(1, maximum=10)("iterations", 3.0)
+        3
+    """
+
+    def __init__(self, minimum: int, hint: str = "", maximum: int | None = None):
+        self.minimum, self.hint, self.maximum = minimum, hint, maximum
 
     def __call__(self, name: str, value: Any) -> int:
         integral = (isinstance(value, numbers.Integral)
-                    or (isinstance(value, numbers.Real) and float(value).is_integer()))
-        if isinstance(value, (bool, np.bool_)) or not integral or int(value) < self.minimum:
-            raise check_failure(name, f"an integer >= {self.minimum}", value, self.hint)
+                    or (isinstance(value, numbers.Real) and math.isfinite(value)
+                        and float(value).is_integer()))
+        if (isinstance(value, (bool, np.bool_)) or not integral or int(value) < self.minimum
+                or (self.maximum is not None and int(value) > self.maximum)):
+            requirement = (f"an integer >= {self.minimum}" if self.maximum is None
+                           else f"an integer in [{self.minimum}, {self.maximum}]")
+            raise check_failure(name, requirement, value, self.hint)
         return int(value)
 
 
@@ -221,9 +233,15 @@ def read_json_file(path: str | Path, what: str, hint: str = "") -> object:
         what: How to name the file in a message, e.g. ``"--config run.json"``.
         hint: What to give instead, appended to the "not JSON" message.
 
+    The file is read within :mod:`qpretarget.bounds`' limits: a regular file only, no
+    larger than :data:`~qpretarget.bounds.MAX_INPUT_BYTES`, nesting no deeper than
+    :data:`~qpretarget.bounds.MAX_JSON_DEPTH`.
+
     Raises:
         InputFileNotFound: There is no such file.
-        InvalidInputFile: The file is not JSON.
+        InvalidInputFile: The file is not JSON, is not a regular file, cannot be read, or
+            nests too deep.
+        InputTooLarge: The file is larger than the bound.
 
     Example:
         >>> import tempfile, pathlib
@@ -233,12 +251,9 @@ def read_json_file(path: str | Path, what: str, hint: str = "") -> object:
         {'alpha': 0.3}
     """
     file = Path(path)
-    if not file.is_file():
+    if not file.exists():
         raise InputFileNotFound(f"{what}: no such file {path} (resolved to {file.resolve()}).")
-    try:
-        return json.loads(file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise InvalidInputFile(f"{what} {path} is not JSON ({error}){hint}.") from None
+    return load_json(read_bytes(file, ReadBudget(path), what), f"{what} {path}", hint)
 
 
 @dataclass(frozen=True)

@@ -245,7 +245,7 @@ def test_check_regular_file_names_what_is_there(tmp_path):
         check_regular_file(tmp_path)
     with pytest.raises(InvalidInputFile, match="a device"):
         check_regular_file(os.devnull)
-    with pytest.raises(InvalidInputFile, match="No such"):
+    with pytest.raises(InvalidInputFile, match="no such file"):
         check_regular_file(tmp_path / "missing.npz")
 
 

@@ -156,6 +156,7 @@ CONTROLLER_OPTIONS = ("solver", "iterations", "coupling", "point_frame")
 def _read_config(path: str):
     """The RetargeterConfig of a ``--config`` file, and the hpe_rate of a whole settings."""
     from ..config import RetargeterConfig, read_json_file
+    from ..settings import Number
 
     data = read_json_file(path, "--config", hint="; give a RetargeterConfig's JSON, or an "
                           "OUT.npz settings")
@@ -165,7 +166,11 @@ def _read_config(path: str):
             raise InvalidInputFile(
                 f"--config {path}: these settings hold no configuration (the run used an "
                 "object with no data form, such as a filter object).")
-        hpe_rate = data.get("hpe_rate")
+        try:
+            hpe_rate = Number(0.0, low_open=True, unit="Hz", optional=True)(
+                "hpe_rate", data.get("hpe_rate"))
+        except InvalidParameter as error:
+            raise InvalidParameter(f"--config {path}: {error.message_for('hpe_rate')}") from None
         data = data["config"]
     if not isinstance(data, dict):
         raise InvalidInputFile(
@@ -493,6 +498,7 @@ def _retarget(args: argparse.Namespace) -> int:
     for written in (args.plot, args.json):
         if written:
             print(f"wrote {written}")
+    _refuse_mostly_failed(summary, result.settings, config)
     return 0
 
 
@@ -506,6 +512,19 @@ def _check_run_outputs(args: argparse.Namespace) -> None:
     check_outputs({"-o/--output": args.output, "--json": args.json, "--plot": args.plot},
                   inputs={"INPUT": args.input, "--config": args.config,
                           "--keypoint-map": args.keypoint_map})
+
+
+def _refuse_mostly_failed(summary, settings: dict, config) -> None:
+    """Exit non-zero (after the outputs are written) when most QP solves of the run failed:
+    the robot then held still at each, and rc 0 would pass a frozen run for a result."""
+    steps = int(settings.get("controller_stats", {}).get("steps", 0))
+    solves = steps * int(getattr(config.controller_config, "iterations", 1) or 1)
+    failed = summary.failed_solves or 0
+    if solves and failed > solves / 2:
+        raise InvalidParameter(
+            f"{failed} of {solves} QP solves failed, so the robot held still at most steps "
+            "and the results written are not a retargeting. Check --solver and the "
+            "solver_options of --config, or try another --controller.")
 
 
 def _bench_step(args: argparse.Namespace) -> int:
@@ -565,6 +584,8 @@ def _bench_robust(args: argparse.Namespace) -> int:
         return _bench_interrupts(args)
     model = args.model or DEFAULT_MODEL
     started = time.perf_counter()
+    if args.files is not None:
+        return _bench_files(args)
     if args.soak is not None:
         fuzz_only = [flag for flag, given in (("--frames", args.frames is not None),
                                               ("--quick", args.quick)) if given]
@@ -625,6 +646,31 @@ def _bench_interrupts(args: argparse.Namespace) -> int:
     if args.json:
         print(f"wrote {write_json(report, args.json)}")
     return 1 if interrupt_faults(report) else 0
+
+
+def _bench_files(args: argparse.Namespace) -> int:
+    """``bench robust --files N``: the file fuzzing of :mod:`qpretarget.apps.fuzz_files`."""
+    from .bench import write_json
+    from .fuzz_files import files_faults, format_files_report, fuzz_files
+
+    others = [flag for flag, given in (
+        ("--soak", args.soak is not None), ("--frames", args.frames is not None),
+        ("--controller", args.controller), ("--solver", args.solver)) if given]
+    if others:
+        raise InvalidParameter(f"{', '.join(others)}: options of the reading fuzz and soak "
+                               "runs; a --files run takes --files N, --seed and --json.")
+    print(f"qpretarget bench robust --files {args.files}: seeded broken input files (seed "
+          f"{args.seed}) through `qpretarget retarget`, in this process")
+    report = fuzz_files(args.files, seed=args.seed, progress=None)
+    print(format_files_report(report))
+    if args.json:
+        print(f"wrote {write_json(report, args.json)}")
+    found = files_faults(report)
+    print(f"wall time {report['wall_s']:.1f} s")
+    if found:
+        print("--files: " + "; ".join(found), file=sys.stderr)
+        return 1
+    return 0
 
 
 def _eval_paper(args: argparse.Namespace) -> int:
@@ -1125,6 +1171,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "soak)")
     robust.add_argument("--window", type=_positive_int, default=robust_window,
                         help="steps per soak window")
+    robust.add_argument("--files", type=_positive_int, default=None, metavar="N",
+                        help="instead: N seeded broken and hostile input files (truncated, "
+                        "bit-flipped, lying headers, zip bombs, crafted pickles, deep JSON) "
+                        "through `qpretarget retarget`, counting refusals, runs and "
+                        "tracebacks, with the peak memory; exit 1 on any traceback "
+                        "(default: no file fuzzing)")
     robust.add_argument("--check", action="store_true",
                         help="exit 1 when a cell is not built or has an exception out of "
                         "update/step, a non-finite output or a limit violation, or a "

@@ -53,7 +53,7 @@ from ..settings import (
     setting,
 )
 from ..solvers.backend import clip
-from ..solvers.registry import installed_solvers
+from ..solvers.registry import check_backend_options, installed_solvers
 from ..targets import Targets
 from ..tasks import DipTask, FingertipTask, PalmPoseTask, TendonCouplingTask
 from ..tasks.coupling_law import (
@@ -202,6 +202,10 @@ class CouplingLawSetting(Check):
 
 
 
+#: The most QP iterations a control step may run: 1000 solves take about 0.1 s on the
+#: Shadow hand, already ten control periods at 100 Hz; more would only make a step hang.
+MAX_ITERATIONS = 1000
+
 _FRACTION_HINT = "the fraction of the task error each QP iteration removes; 1 removes it all"
 
 
@@ -217,7 +221,8 @@ class QPConfig(Config):
             (``daqp``, ``osqp``, ``proxqp``, ``quadprog``, ...).
         gain: Task gain :math:`\alpha \in (0, 1]`: the fraction of the error each
             iteration removes (1 = dead-beat, mink's default).
-        iterations: QP iterations (re-linearisations) per control step, >= 1. It may be
+        iterations: QP iterations (re-linearisations) per control step, in [1,
+            :data:`MAX_ITERATIONS`] (1000). It may be
             assigned on a built controller (``controller.iterations = 3``).
         tip_cost: Fingertip task cost, > 0 [cost]/[m].
         dip_cost: DIP task cost, >= 0 [cost]/[m] (0 leaves the DIPs out).
@@ -287,7 +292,8 @@ class QPConfig(Config):
 
     solver: str = setting("daqp", Text("a name in qpsolvers.available_solvers, e.g. daqp"))
     gain: float = setting(1.0, Number(0.0, 1.0, low_open=True, hint=_FRACTION_HINT))
-    iterations: int = setting(1, Integer(1, "QP iterations per control step"))
+    iterations: int = setting(1, Integer(1, "QP iterations per control step",
+                                         maximum=MAX_ITERATIONS))
     tip_cost: float = setting(1.0, Number(0.0, low_open=True, unit="cost/m"))
     dip_cost: float = setting(0.1, Number(0.0, unit="cost/m", hint="0 leaves the DIPs out"))
     posture_cost: float = setting(1e-3, Number(0.0, unit="cost/rad",
@@ -400,6 +406,8 @@ class QPController(Controller):
         self.backend_options = dict(config.solver_options)
         if config.solver == "daqp" and config.persistent:
             self.backend_options.setdefault("warm_start", self.daqp_warm_start)
+        if config.solver_options:  # the user's: refused now, not in every solve
+            check_backend_options(config.solver, config.persistent, **self.backend_options)
         gain, lm_damping, frame = config.gain, config.lm_damping, self.point_frame
         model = robot.model
         self.configuration = mink.Configuration(model)
