@@ -107,3 +107,22 @@ def test_an_object_that_starts_inside_the_table_fails_as_started_in_collision(
     assert not verdict["success"] and verdict["failure_reason"] == "started_in_collision"
     # Nothing of the hand touched it: the robot stayed at home, away from the table.
     assert record["hand_geoms"].max() == 0 and LIFT_THRESHOLD > 0
+
+
+def test_a_grown_ball_rests_on_its_post_instead_of_starting_inside_it(table_scene) -> None:
+    """The stricter judge found it: a ball scaled up and raised to keep resting on its
+    post lifted the post with it, so it started 3 mm inside (seed 4 of the experiment)."""
+    obj = table_scene.objects["ball"]
+    for scale in (0.9, 1.0, 1.1):
+        position = obj.position + [0.01, -0.01, (scale - 1.0) * obj.half_height]
+        trial = table_scene.trial_model("ball", position=position, scale=scale)
+        model = trial.model
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        ball = model.geom("ball_geom").id
+        depth = max([-c.dist for c in data.contact[:data.ncon] if ball in (c.geom1, c.geom2)],
+                    default=0.0)
+        assert depth < 1e-6, (scale, depth)
+        post = model.geom("ball_post")
+        top = data.geom_xpos[post.id][2] + post.size[1]
+        assert data.geom_xpos[ball][2] - model.geom_size[ball][0] == pytest.approx(top, abs=1e-6)

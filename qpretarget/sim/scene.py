@@ -329,7 +329,8 @@ class Scene:
         Args:
             name: The object to keep (a key of :attr:`objects`).
             position: Where its body goes [m] (default: where the file puts it). Its
-                fixtures move with it.
+                fixtures move with it across the table (x and y): they stand on it, so an
+                object raised to rest on them at another scale leaves them where they are.
             yaw: Turn about the world z axis [rad], on top of the file's orientation.
             scale: A factor on the geom's size (one number, or one per size entry); the
                 mass scales with the volume.
@@ -354,7 +355,8 @@ class Scene:
                 _remove_object(spec, other)
         body = spec.body(name)
         new_position = obj.position if position is None else np.asarray(position, dtype=float)
-        _move_fixtures(spec, obj, new_position - obj.position)
+        shift = new_position - obj.position
+        _move_fixtures(spec, obj, np.array([shift[0], shift[1], 0.0]))
         body.pos = new_position
         turn = np.zeros(4)
         mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), float(yaw))
