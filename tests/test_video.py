@@ -15,7 +15,7 @@ from qpretarget.apps.cli import main
 from qpretarget.apps.live import VideoCamera
 from qpretarget.video import handedness
 
-INSTALL = 'pip install "qpretarget[video]" (CI: the video stage)'
+INSTALL = 'pip install "qpretarget[video]" (CI: the numpy-1.26 stage)'
 
 
 def _clip(tmp_path: Path, frames: int = 30, source: Path | None = None) -> Path:

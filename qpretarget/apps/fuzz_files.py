@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic_files import write_bytes_atomic
+
 __all__ = ["FORMATS", "MUTATIONS", "PEAK_RSS_GOAL_MB", "fuzz_files", "format_files_report"]
 
 #: The base inputs, by the name of their format.
@@ -390,7 +392,7 @@ def fuzz_files(files: int, seed: int = 0, folder: str | Path | None = None,
             stack.enter_context(tempfile.TemporaryDirectory(prefix="qpretarget-fuzz-")))
         work.mkdir(parents=True, exist_ok=True)
         good_npz = work / "good.npz"
-        good_npz.write_bytes(bases["npz"][0])
+        write_bytes_atomic(good_npz, bases["npz"][0])
         stack.enter_context(warnings.catch_warnings())
         warnings.simplefilter("ignore")
         budget = retarget.MAX_RUN_BYTES
@@ -399,7 +401,7 @@ def fuzz_files(files: int, seed: int = 0, folder: str | Path | None = None,
         # Each base input as it is must run: else the counts below say nothing.
         for fmt, (content, suffix) in bases.items():
             path = work / f"input{suffix}"
-            path.write_bytes(content)
+            write_bytes_atomic(path, content)
             scratch: dict[str, Any] = {"refused": 0, "accepted": 0, "tracebacks": {}}
             if _run_one(main, _command(fmt, path, work, good_npz), scratch) != "accepted":
                 report["bases_refused"].append(
@@ -415,7 +417,7 @@ def fuzz_files(files: int, seed: int = 0, folder: str | Path | None = None,
             content, suffix = bases[fmt]
             data = MUTATIONS[mutation][0](content, fmt, rng)
             path = work / f"input{suffix}"
-            path.write_bytes(data)
+            write_bytes_atomic(path, data)
             report["largest_input_bytes"] = max(report["largest_input_bytes"], len(data))
             outcome = _run_one(main, _command(fmt, path, work, good_npz), report)
             for table, key in (("by_mutation", mutation), ("by_format", fmt)):
