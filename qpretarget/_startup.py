@@ -6,7 +6,9 @@ traceback from the middle of an import. Nothing has been read or written yet the
 the command's own process (the ``qpretarget`` script, or ``python -m qpretarget``) the two
 signals end it at once, quietly, with the shell's code for them (128 + the signal's
 number), until the command installs its own handlers (:func:`qpretarget.apps.cli.main`).
-In any other process (a user's program importing the library) nothing is changed.
+In any other process (a user's program importing the library) nothing is changed. The
+command also picks MuJoCo's EGL back-end on a Linux machine without a display when
+``MUJOCO_GL`` is not set (:func:`headless_gl_default`).
 
 Example:
     >>> is_the_command(["/usr/bin/python3", "-m", "pytest"], "pytest")
@@ -27,7 +29,8 @@ TYPE_CHECKING = False  # not typing's: importing typing takes tens of ms at star
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-__all__ = ["exit_quietly", "is_the_command", "quiet_while_the_command_starts"]
+__all__ = ["exit_quietly", "headless_gl_default", "is_the_command",
+           "quiet_while_the_command_starts"]
 
 #: The names the command's script has (console scripts on POSIX and Windows).
 COMMAND_NAMES = ("qpretarget", "qpretarget.exe", "qpretarget-script.py")
@@ -48,11 +51,37 @@ def exit_quietly(signum: int, frame: object) -> None:
     os._exit(128 + signum)
 
 
+def headless_gl_default(environ: dict[str, str], platform: str) -> str | None:
+    """The ``MUJOCO_GL`` the command sets for itself, or None to leave it as it is.
+
+    On Linux without a display (no ``DISPLAY``, no ``WAYLAND_DISPLAY``) and with no
+    ``MUJOCO_GL`` given, ``egl``: the one back-end that renders there. MuJoCo's default,
+    GLFW, needs a display, and importing it starts a child interpreter that probes the GLFW
+    library (70 ms of every start, and a child that an early Ctrl-C leaves printing a
+    ``BrokenPipeError``). A display, another platform or a ``MUJOCO_GL`` of the user's own
+    leave it alone.
+
+    Example:
+        >>> headless_gl_default({}, "linux"), headless_gl_default({"DISPLAY": ":0"}, "linux")
+        ('egl', None)
+        >>> headless_gl_default({"MUJOCO_GL": "osmesa"}, "linux"), headless_gl_default({}, "darwin")
+        (None, None)
+    """
+    if "MUJOCO_GL" in environ or not platform.startswith("linux"):
+        return None
+    if environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
+        return None
+    return "egl"
+
+
 def quiet_while_the_command_starts() -> None:
     """In the command's process, make SIGINT and SIGTERM end it quietly (see the module
     docstring); elsewhere, do nothing."""
     if not is_the_command(getattr(sys, "orig_argv", []), sys.argv[0] if sys.argv else ""):
         return
+    backend = headless_gl_default(dict(os.environ), sys.platform)
+    if backend is not None:
+        os.environ["MUJOCO_GL"] = backend
     try:
         for number in (signal.SIGINT, signal.SIGTERM):
             signal.signal(number, exit_quietly)
