@@ -336,12 +336,13 @@ def test_keyboard_interrupt_in_the_command_is_one_line_and_code_130(tmp_path, ca
         raise KeyboardInterrupt
 
     monkeypatch.setattr(batch, "run_timed", interrupted)
+    before = signal.getsignal(signal.SIGINT)  # pytest's, or a worker's of pytest-xdist
     code = main(["retarget", str(keypoint_file), "-o", str(tmp_path / "out.npz")])
     err = capsys.readouterr().err
     assert code == 130 and err.strip() == ("qpretarget: interrupted; no file was left half "
                                            "written.")
     # The handlers are put back: pytest's own Ctrl-C still works.
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_sigterm_in_the_command_removes_what_was_being_written(tmp_path, capsys,
