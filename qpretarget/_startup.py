@@ -20,9 +20,12 @@ Example:
 from __future__ import annotations
 
 # Few and cheap imports (os and sys are loaded already): the shorter the time before the
-# handlers are in place, the better. Not threading nor typing, which take milliseconds.
+# handlers are in place, the better. Not threading nor typing, which take milliseconds;
+# not signal.py either, but the built-in module under it: importing signal.py means a
+# search of the path, milliseconds in which a Ctrl-C would end the command with a
+# traceback.
+import _signal as signal  # type: ignore[import-not-found]  # (no stub)
 import os
-import signal
 import sys
 
 TYPE_CHECKING = False  # not typing's: importing typing takes tens of ms at start-up
