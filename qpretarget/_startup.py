@@ -30,7 +30,7 @@ import sys
 
 TYPE_CHECKING = False  # not typing's: importing typing takes tens of ms at start-up
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Mapping, Sequence
 
 __all__ = ["exit_quietly", "headless_gl_default", "is_the_command",
            "quiet_while_the_command_starts"]
@@ -54,7 +54,7 @@ def exit_quietly(signum: int, frame: object) -> None:
     os._exit(128 + signum)
 
 
-def headless_gl_default(environ: dict[str, str], platform: str) -> str | None:
+def headless_gl_default(environ: Mapping[str, str], platform: str) -> str | None:
     """The ``MUJOCO_GL`` the command sets for itself, or None to leave it as it is.
 
     On Linux without a display (no ``DISPLAY``, no ``WAYLAND_DISPLAY``) and with no
@@ -82,14 +82,15 @@ def quiet_while_the_command_starts() -> None:
     docstring); elsewhere, do nothing."""
     if not is_the_command(getattr(sys, "orig_argv", []), sys.argv[0] if sys.argv else ""):
         return
-    backend = headless_gl_default(dict(os.environ), sys.platform)
-    if backend is not None:
-        os.environ["MUJOCO_GL"] = backend
     try:
         for number in (signal.SIGINT, signal.SIGTERM):
             signal.signal(number, exit_quietly)
     except ValueError:  # not the main thread (the library imported from another thread)
         pass
+    # After the handlers: reading the environment takes a while at start-up.
+    backend = headless_gl_default(os.environ, sys.platform)
+    if backend is not None:
+        os.environ["MUJOCO_GL"] = backend
 
 
 quiet_while_the_command_starts()
