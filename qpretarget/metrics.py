@@ -257,10 +257,11 @@ def summarize(result: RetargetResult, rate: float = ERROR_SAMPLE_RATE) -> Summar
     if unfiltered is not None and len(rows) > 3:
         # The fingers' motion, relative to the palm (its first mapped point; a map that
         # names none, a dex-retargeting config, has its targets in the wrist's frame).
-        anchor = [next((i for i in PALM_INDICES if mapped[i]), None)]
+        anchor = next((i for i in PALM_INDICES if mapped[i]), None)
         reference, reached = unfiltered[rows], result.robot_points[rows]
-        if anchor[0] is not None:
-            reference, reached = reference - reference[:, anchor], reached - reached[:, anchor]
+        if anchor is not None:
+            reference = reference - reference[:, anchor, None]
+            reached = reached - reached[:, anchor, None]
         lag = estimate_lag(result.t[rows], reference[:, tips], reached[:, tips])
     palm_position_mm = palm_rotation_deg = float("nan")
     palm, palm_target = result.extra.get("palm_pose"), result.extra.get("palm_target")

@@ -201,14 +201,12 @@ def test_keypoint_files_are_written_whole(tmp_path, monkeypatch):
 @pytest.fixture
 def no_run(monkeypatch):
     """Make a run fail the test: the checks must refuse before it."""
-    import qpretarget.apps.cli as cli
     import qpretarget.batch as batch
 
     def run(*args, **kwargs):
         raise AssertionError("the run started before the outputs were checked")
 
-    monkeypatch.setattr(cli, "_run", run)       # the demo's runs
-    monkeypatch.setattr(batch, "run_timed", run)  # retarget's (and batch's)
+    monkeypatch.setattr(batch, "run_timed", run)  # the one run of demo, retarget, batch
 
 
 @pytest.mark.parametrize("flags, words", [

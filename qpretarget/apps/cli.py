@@ -283,12 +283,6 @@ def format_skipped(settings: dict) -> str:
             + ", ".join(f"{k} {v}" for k, v in counts.items()) + ")")
 
 
-def _run(config, hpe_t, keypoints, hpe_rate: float | None, progress: bool | None):
-    from ..batch import run_timed
-
-    return run_timed(config, hpe_t, keypoints, hpe_rate, progress=progress)
-
-
 def _options_not_taken(controller: str, params: dict) -> InvalidParameter | None:
     """An error naming the flags ``controller`` takes no parameter for, if there are any.
 
@@ -424,8 +418,10 @@ def _demo(args: argparse.Namespace) -> int:
         other = config.updated(controller=controller, controller_config=clik)
     else:
         other = config.updated(controller="clik-prioritized")
-    result, summary, wall = _run(config, hpe_t, frames, None, progress=None)
-    _, other_summary, other_wall = _run(other, hpe_t, frames, None, progress=None)
+    from .. import batch  # the retarget command's run (looked up here, so tests can stub it)
+
+    result, summary, wall = batch.run_timed(config, hpe_t, frames, None, progress=None)
+    _, other_summary, other_wall = batch.run_timed(other, hpe_t, frames, None, progress=None)
     result.settings.update(demo_trajectory="slow", demo_hpe_rate=rate, demo_noise=args.noise,
                            demo_seed=args.seed)
     results_path = result.save(out / "results.npz")
