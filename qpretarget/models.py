@@ -651,6 +651,40 @@ class RobotModel:
             cached = self.__dict__["_joint_couplings"] = tuple(found)
         return cached
 
+    def put_on_couplings(self, q: np.ndarray) -> np.ndarray:
+        """Put every coupled joint of ``q`` ((nq,) or (N, nq), in place) on its law,
+        followers after their leaders; return ``q``.
+
+        Example:
+            >>> robot = load_model("shadow_hand")
+            >>> q = robot.initial_q()
+            >>> robot.put_on_couplings(q) is q  # no couplings: nothing to do
+            True
+        """
+        couplings = self.joint_couplings
+        if not couplings:
+            return q
+        laws = self.__dict__.get("_coupling_arrays")
+        if laws is None:
+            followers = {c.follower for c in couplings}
+            # One evaluation for all pairs when no law waits on another's follower.
+            together = all(c.leader is not None and c.leader not in followers
+                           for c in couplings)
+            laws = self.__dict__["_coupling_arrays"] = (together, *(
+                (np.array([c.follower for c in couplings]),
+                 np.array([c.leader for c in couplings]),
+                 np.array([c.polycoef for c in couplings], dtype=float).T,
+                 np.array([c.leader_zero for c in couplings]),
+                 np.array([c.follower_zero for c in couplings])) if together else ()))
+        if laws[0]:
+            _, followers, leaders, polycoef, leader_zero, follower_zero = laws
+            q[..., followers] = joint_equality_target(q[..., leaders], polycoef, leader_zero,
+                                                      follower_zero)
+            return q
+        for coupling in couplings:
+            q[..., coupling.follower] = coupling.target(q)
+        return q
+
     def coupling_residual(self, q: np.ndarray) -> np.ndarray:
         """The largest joint-equality residual at each ``q`` ((nq,) or (N, nq)) [rad or m];
         0 for a model without joint equalities.
@@ -737,9 +771,7 @@ class RobotModel:
         q = np.clip(q, self.lower + INITIAL_LIMIT_MARGIN * span,
                     self.upper - INITIAL_LIMIT_MARGIN * span)
         # Coupled joints start on their law (followers after their leaders).
-        for coupling in self.joint_couplings:
-            q[coupling.follower] = coupling.target(q)
-        return q
+        return self.put_on_couplings(q)
 
     def forward(self, data: mujoco.MjData, q: np.ndarray | None = None) -> None:
         """Run the kinematics (positions, frames, Jacobian prerequisites) at ``q``."""

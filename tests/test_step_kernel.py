@@ -22,6 +22,7 @@ from qpretarget.control import make_controller
 from qpretarget.exceptions import SolverFailureWarning
 from qpretarget.models import load_model
 from qpretarget.solvers import IKSolver, kernel
+from qpretarget.solvers.active_set import SOLVED_ON_KEPT_ACTIVE_SET
 from qpretarget.targets import Targets
 
 needs_kernel = pytest.mark.skipif(
@@ -70,6 +71,9 @@ def _side_by_side(robot, name: str = "qp-weighted", steps: int = STEPS, kept: bo
         for controller in (compiled, pure):
             _without_kept_active_set(controller, palm)
     q_compiled = q_pure = robot.initial_q()
+    # With coupled joints eliminated, the kernel's box QP has fewer variables than the
+    # pure path's QP, and its own guesses.
+    guessed = kept and not compiled.solver_for(palm).plan.eliminated_couplings
     worst = 0.0
     statuses: dict[str, list[str]] = {"compiled": [], "pure": [], "guess changed": []}
     for targets in stream:
@@ -78,7 +82,7 @@ def _side_by_side(robot, name: str = "qp-weighted", steps: int = STEPS, kept: bo
         q_pure = pure.step(q_pure, targets, DT)
         statuses["compiled"].append(compiled.last_status)
         statuses["pure"].append(pure.last_status)
-        if name == "qp-weighted" and kept:
+        if name == "qp-weighted" and guessed:
             guess = _guesses(compiled, palm)
             np.testing.assert_array_equal(guess, _guesses(pure, palm))
             statuses["guess changed"].append(
@@ -95,9 +99,34 @@ def _counters(controller) -> dict:
                                                  "projected_solves", "basis_retries")}
 
 
-def _models() -> dict[str, object]:
+#: Joint equalities whose followers' boxes bind their leaders: FFJ1 = 0.1 + 1.6 FFJ2 (FFJ1's
+#: upper limit holds FFJ2 under 0.92 rad), MFJ1 = 0.5 + 0.8 MFJ2 (MFJ1's, MFJ2 under 1.34
+#: rad) and RFJ1 = RFJ2 - 0.3 RFJ2^2 + 0.1 (a slope that varies with q).
+BINDING_EQUALITIES = ('<equality><joint joint1="FFJ1" joint2="FFJ2" polycoef="0.1 1.6 0 0 0"/>'
+                      '<joint joint1="MFJ1" joint2="MFJ2" polycoef="0.5 0.8 0 0 0"/>'
+                      '<joint joint1="RFJ1" joint2="RFJ2" polycoef="0.1 1 -0.3 0 0"/>'
+                      '</equality>')
+
+#: A negative slope (MFJ1 = 1.7 - 1.2 MFJ2: MFJ1's box keeps MFJ2 in [0.11, 1.42]) and one
+#: of zero (RFJ1 held at 0.2). Closed loop, the middle finger's two joints then cancel at
+#: the tip and the loop amplifies rounding, so these are compared step by step.
+SIGNED_EQUALITIES = ('<equality><joint joint1="MFJ1" joint2="MFJ2" polycoef="1.7 -1.2 0 0 0"/>'
+                     '<joint joint1="RFJ1" joint2="RFJ2" polycoef="0.2 0 0 0 0"/></equality>')
+
+
+def _coupled_hand(tmp_path_factory, equalities: str = BINDING_EQUALITIES) -> object:
+    """The built-in Shadow Hand with ``equalities``, from its own MJCF."""
+    text = load_model("shadow_hand").to_xml().replace("</mujoco>",
+                                                      equalities + "\n</mujoco>")
+    path = tmp_path_factory.mktemp("coupled") / "coupled_hand.xml"
+    path.write_text(text)
+    return load_model(str(path))
+
+
+def _models(tmp_path_factory=None) -> dict[str, object]:
     return {
         "shadow_hand": lambda: load_model("shadow_hand"),
+        "shadow_hand coupled": lambda: _coupled_hand(tmp_path_factory),
         "shadow_ur10": lambda: load_model("shadow_ur10"),
         "allegro partial map": lambda: load_model(
             str(shared_file("models", "wonik_allegro", "right_hand.xml"))),
@@ -111,9 +140,10 @@ def _models() -> dict[str, object]:
 #: What of each model's solve stays in Python (the plan's summary).
 EXPECTED_PLANS = {
     "shadow_hand": "compiled",
+    "shadow_hand coupled": "compiled (3 coupled joints eliminated)",
     "shadow_ur10": "compiled",
     "allegro partial map": "compiled",
-    "inspire mimic": "compiled (rows solved in Python)",
+    "inspire mimic": "compiled (6 coupled joints eliminated)",
     "shadow dex-urdf": "compiled",
 }
 
@@ -121,12 +151,19 @@ EXPECTED_PLANS = {
 @needs_kernel
 @pytest.mark.parametrize("kept", [True, False], ids=["kept active set", "DAQP only"])
 @pytest.mark.parametrize("model", sorted(EXPECTED_PLANS))
-def test_the_kernel_takes_the_pure_paths_steps(model: str, kept: bool) -> None:
-    robot = _models()[model]()
+def test_the_kernel_takes_the_pure_paths_steps(model: str, kept: bool,
+                                              tmp_path_factory) -> None:
+    robot = _models(tmp_path_factory)[model]()
     compiled, pure, worst, statuses = _side_by_side(robot, kept=kept)
     assert compiled.solver_for(robot.has_arm).plan.summary() == EXPECTED_PLANS[model]
     assert worst <= 1e-9
     assert _counters(compiled) == _counters(pure)
+    if compiled.solver_for(robot.has_arm).plan.eliminated_couplings:
+        # The kernel's box QP in the leaders against the pure path's QP with the coupling
+        # rows, which DAQP solves at every step: the same steps, not the same route.
+        assert set(statuses["pure"]) == {"solved"}
+        assert set(statuses["compiled"]) <= {"solved", SOLVED_ON_KEPT_ACTIVE_SET}
+        return
     # The same decisions: the kept active set answers the same steps, DAQP the others.
     assert statuses["compiled"] == statuses["pure"]
     if kept and _guesses(compiled, robot.has_arm) is not None:  # box QPs (no rows)
@@ -134,6 +171,83 @@ def test_the_kernel_takes_the_pure_paths_steps(model: str, kept: bool) -> None:
         assert any(statuses["guess changed"]), "the active set never changed"
     else:
         assert set(statuses["pure"]) == {"solved"}, "DAQP did not solve every step"
+
+
+@needs_kernel
+@pytest.mark.parametrize("kept", [True, False], ids=["kept active set", "DAQP only"])
+def test_eliminated_couplings_give_the_equality_qps_step_at_any_slope(kept: bool,
+                                                                      tmp_path_factory) -> None:
+    robot = _coupled_hand(tmp_path_factory, SIGNED_EQUALITIES)
+    trajectory = smooth_joint_trajectory(robot, STEPS, DT, seed=3, amplitude=0.35)
+    # then the middle finger curled and stretched at its joints' limits
+    names = robot.joint_names
+    curled, stretched = trajectory[-1].copy(), trajectory[-1].copy()
+    curled[[names.index("MFJ1"), names.index("MFJ2")]] = np.pi / 2
+    stretched[[names.index("MFJ1"), names.index("MFJ2")]] = 0.0
+    trajectory = np.vstack([trajectory, [curled] * 40, [stretched] * 40])
+    compiled = make_controller("qp-weighted", robot)
+    pure = make_controller("qp-weighted", robot)
+    _pure(pure, False)
+    if not kept:
+        for controller in (compiled, pure):
+            _without_kept_active_set(controller, False)
+    assert compiled.solver_for(False).plan.eliminated_couplings == 2
+    middle, ring = names.index("MFJ2"), names.index("RFJ1")
+    q = robot.initial_q()
+    worst, middle_low = 0.0, np.inf
+    for targets in target_stream(robot, trajectory, False):
+        q_compiled = compiled.step(q, targets, DT)
+        q_pure = pure.step(q, targets, DT)
+        worst = max(worst, float(np.abs(q_compiled - q_pure).max()))
+        assert compiled.last_status in ("solved", SOLVED_ON_KEPT_ACTIVE_SET)
+        q = q_pure
+        middle_low = min(middle_low, q[middle])
+        assert q[ring] == pytest.approx(0.2, abs=1e-12)
+    assert worst <= 1e-9 * float(np.abs(q).max())
+    assert _counters(compiled) == _counters(pure)
+    # The bound MFJ1's upper limit puts on MFJ2 through the negative slope was reached.
+    assert middle_low == pytest.approx((1.7 - np.pi / 2) / 1.2, abs=1e-9)
+
+
+@needs_kernel
+def test_world_frame_targets_take_the_one_call_step(monkeypatch) -> None:
+    # The hand's home frame anchors the targets (as for a free hand base): written by C.
+    calls = []
+    step = kernel.StepPlan.step
+    monkeypatch.setattr(kernel.StepPlan, "step",
+                        lambda self, *args: calls.append(args[-1]) or step(self, *args))
+    robot = load_model("shadow_hand")
+    compiled, pure, worst, statuses = _side_by_side(robot, point_frame="world")
+    assert compiled.point_frame == "world" and compiled._anchor is not None
+    assert len(calls) == STEPS and all(anchor is compiled._anchor for anchor in calls)
+    assert worst <= 1e-9
+    assert _counters(compiled) == _counters(pure)
+    assert statuses["compiled"] == statuses["pure"]
+
+
+@needs_kernel
+def test_an_edited_coupling_task_is_honoured_at_the_next_step(tmp_path_factory) -> None:
+    from qpretarget.tasks import LinearCouplingLaw
+
+    robot = _coupled_hand(tmp_path_factory)
+    trajectory = smooth_joint_trajectory(robot, 60, DT, seed=3, amplitude=0.35)
+    compiled = make_controller("qp-weighted", robot)
+    pure = make_controller("qp-weighted", robot)
+    _pure(pure, False)
+    plan = compiled.solver_for(False).plan
+    tasks = [controller.solver_for(False).constraints[0] for controller in (compiled, pure)]
+    q = robot.initial_q()
+    for step, targets in enumerate(target_stream(robot, trajectory, False)):
+        if step == 20:  # the gain, which the kernel reads at every solve
+            for task in tasks:
+                task.gain = 0.5
+        if step == 40:  # a law of the task's own, which the plan was not made for
+            for task in tasks:
+                task.laws = [LinearCouplingLaw(ratio=0.5)] * task.k
+        q_compiled, q_pure = compiled.step(q, targets, DT), pure.step(q, targets, DT)
+        np.testing.assert_allclose(q_compiled, q_pure, rtol=0.0, atol=1e-12)
+        assert plan.iterates == (step < 40)
+        q = q_pure
 
 
 @needs_kernel
@@ -458,3 +572,50 @@ def test_palm_rows_in_the_kernel_follow_edits_and_any_target_layout() -> None:
         assert float(np.abs(q_compiled - q_pure).max()) <= 1e-9 * scale, k
         assert compiled.last_status == pure.last_status
     assert _counters(compiled) == _counters(pure)
+
+
+@needs_kernel
+def test_a_users_palm_task_in_the_one_call_step_keeps_its_rows() -> None:
+    """A palm pose task of the user's own in the solve without a palm target: its rows stay
+    the kernel's across the one-call step's binding (which once let them go)."""
+    from qpretarget.tasks import PalmPoseTask
+
+    robot = load_model("shadow_ur10")
+    trajectory = smooth_joint_trajectory(robot, 30, DT, seed=7, amplitude=0.35)
+    controllers = make_controller("qp-weighted", robot), make_controller("qp-weighted", robot)
+    for controller in controllers:
+        palm = PalmPoseTask(robot, position_cost=1.0, orientation_cost=0.2)
+        palm.set_target(*robot.home_hand_pose())
+        controller.tasks.append(palm)
+    compiled, pure = controllers
+    _pure(pure, False)
+    assert compiled.solver_for(False).plan.compiled_rows.count("PalmPoseTask") == 1
+    assert compiled.solver_for(False).plan.iterates
+    q_compiled = q_pure = robot.initial_q()
+    for targets in target_stream(robot, trajectory, False):
+        q_compiled = compiled.step(q_compiled, targets, DT)
+        q_pure = pure.step(q_pure, targets, DT)
+        scale = float(np.abs(q_pure).max())
+        assert float(np.abs(q_compiled - q_pure).max()) <= 1e-9 * scale
+    assert _counters(compiled) == _counters(pure)
+
+
+@needs_kernel
+@pytest.mark.parametrize("law", [None, {"kind": "linear", "ratio": 0.7, "offset": 0.05},
+                                 {"kind": "polynomial", "coefficients": [0.0, 0.6, 0.2]}],
+                         ids=["the default law", "linear", "polynomial"])
+def test_a_hard_coupling_task_is_eliminated_with_the_pure_paths_steps(law) -> None:
+    """The tendon coupling as hard rows (coupling="hard"), of each law with a quartic form:
+    the kernel's box QP in the leaders, the pure path's QP with the rows."""
+    from qpretarget.control.qp_controller import coupling_law_from_dict
+
+    robot = load_model("shadow_hand")
+    settings = {"coupling": "hard"}
+    if law is not None:
+        settings["coupling_law"] = coupling_law_from_dict(law)
+    compiled, pure, worst, statuses = _side_by_side(robot, **settings)
+    plan = compiled.solver_for(False).plan
+    assert plan.eliminated_couplings == 4
+    assert worst <= 1e-9
+    assert _counters(compiled) == _counters(pure)
+    assert set(statuses["pure"]) == {"solved"}

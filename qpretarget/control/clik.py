@@ -412,8 +412,7 @@ class CLIKController(Controller):
         np.multiply(qdot, dt, out=self._q_next)
         self._q_next += q
         # Back onto every coupling law: the step above follows it to first order only.
-        for coupling in self._couplings:
-            self._q_next[coupling.follower] = coupling.target(self._q_next)
+        self.robot.put_on_couplings(self._q_next)
         if not math.isfinite(float(self._q_next.sum())):
             # Finite targets far enough off overflow the step (1e308 m): hold, as for
             # targets that are not finite, rather than return NaN within "limits".

@@ -423,7 +423,11 @@ class QPController(Controller):
         self.point_tasks: list[KeypointPositionTask] = [*self.tip_tasks, *self.dip_tasks]
         self._points = np.array([task.keypoint for task in self.point_tasks], dtype=int)
         # The frame of the point targets when it is fixed (world): the palm at home.
-        self._anchor = robot.home_frame_pose() if frame == "world" else None
+        self._anchor: tuple[np.ndarray, np.ndarray] | None = None
+        if frame == "world":
+            position, rotation = robot.home_frame_pose()
+            self._anchor = (np.ascontiguousarray(position, dtype=float),
+                            np.ascontiguousarray(rotation, dtype=float))
         self.palm_task = PalmPoseTask(robot, position_cost=config.palm_position_cost,
                                       orientation_cost=config.palm_orientation_cost, gain=gain,
                                       lm_damping=lm_damping)
@@ -454,17 +458,22 @@ class QPController(Controller):
         self.equality_task: mink.Task | None = equality_task(robot)
         if self.equality_task is not None:
             hard.append(self.equality_task)
-        self._couplings = robot.joint_couplings
-        # Read at every step (the kernel's kinematics leave the constraint rows out).
-        self._has_equalities = robot.has_equalities
+        # The hard rows (dead-beat, gain 1) keep a linear coupling law to rounding; a
+        # curved one (a polycoef beyond the linear term), or a follower without a leader,
+        # only to first order: those are put back on their laws after each step.
+        self._couplings = tuple(c for c in robot.joint_couplings
+                                if c.leader is None or any(c.polycoef[2:]))
         # One call to the compiled kernel serves a step where nothing of it needs Python
         # (_kernel_step says when, step by step).
-        self._kernel_steps = (frame != "world" and not self._couplings
-                              and not self._has_equalities)
+        self._kernel_steps = not self._couplings
         self._flat_points_intc = np.ascontiguousarray(
             (self._points[:, None] * 3 + np.arange(3)).ravel(), dtype=np.intc)
         self.constraints = TaskList(hard, kind="task", revision=self._revision,
                                     owner=f"{name}'s constraints")
+        # Whether a solve reads MuJoCo's constraint rows (mink's EqualityConstraintTask),
+        # which the kernel's kinematics leave out: told again whenever the solvers are
+        # made (solver_for), read at every step.
+        self._has_equalities = self._reads_constraint_rows()
         limits: list[Any] = [mink.ConfigurationLimit(model, gain=config.limit_gain)]
         if config.max_velocity is not None:
             try:
@@ -645,6 +654,7 @@ class QPController(Controller):
         if self._revision.count != self._solvers_revision:
             self._solvers.clear()
             self._solvers_revision = self._revision.count
+            self._has_equalities = self._reads_constraint_rows()
         built = self._solvers.get(palm)
         if built is None:
             built = self._solvers[palm] = self.build_solver(palm)
@@ -692,7 +702,7 @@ class QPController(Controller):
         robot = self.robot
         try:
             answer = plan.step(q, points, dt, self.point_tasks, self._flat_points_intc,
-                               (robot.lower, robot.upper))
+                               (robot.lower, robot.upper), self._anchor)
         except BaseException:
             self.stats.steps += 1  # as step counts a step that raised
             raise
@@ -728,19 +738,27 @@ class QPController(Controller):
             total += float(position.sum()) + float(rotation.sum())
         return math.isfinite(total)
 
+    def _reads_constraint_rows(self) -> bool:
+        """Whether a task or constraint is mink's ``EqualityConstraintTask``, which reads
+        MuJoCo's constraint rows (``mj_makeConstraint``) of a model with equalities."""
+        if not self.robot.has_equalities:
+            return False
+        return any(isinstance(task, mink.EqualityConstraintTask)
+                   for task in [*self.tasks, *self.constraints])
+
     def update_configuration(self, q: np.ndarray) -> None:
         """Kinematics at ``q``: what ``mink.Configuration.update`` does, minus its checks."""
         model, data = self.robot.model, self.configuration.data
         data.qpos[:] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        if self.robot.has_equalities:
+        if self._has_equalities:
             mujoco.mj_makeConstraint(model, data)
 
     def step(self, q: np.ndarray, targets: Targets, dt: float) -> np.ndarray:
         """Return the next configuration after :attr:`iterations` QP iterations."""
-        if self._kernel_steps and (targets.palm_position is None
-                                   or targets.palm_rotation is None):
+        if self._kernel_steps and not self._has_equalities and (
+                targets.palm_position is None or targets.palm_rotation is None):
             stepped = self._kernel_step(q, targets.hand_points, dt)
             if stepped is not None:
                 return stepped
@@ -792,10 +810,8 @@ class QPController(Controller):
                 # Hinge and slide joints only (models.py): q and Δq add directly.
                 current = current + self.solve_iteration(solver, dt)
         if self._couplings:
-            # The hard rows meet a coupling law to first order; a curved law (a polycoef
-            # beyond the linear term) is met exactly by putting each follower back on it.
-            for coupling in self._couplings:
-                current[coupling.follower] = coupling.target(current)
+            # A curved law is met exactly by putting each follower back on it.
+            self.robot.put_on_couplings(current)
         # Each Δq lies inside the box bounds, and the box inside the limits, so only
         # rounding can remain to clip: no count (projections are counted by the policy).
         return clip(current, self.robot.lower, self.robot.upper, out=current)

@@ -204,7 +204,29 @@ typedef struct {
     mulquat_fn mulquat;
     quat2vel_fn quat2vel;
     double small_angle;
+    /* add_couplings(): coupled joints eliminated into their leaders (n_coupled 0 before) */
+    int n_coupled;
+    int reduced_n;      /* the box QP's variables: the dofs that follow no other */
+    int *follower_dof;  /* (n_coupled,) */
+    int *leader_dof;    /* (n_coupled,) */
+    int *leader_column; /* (n_coupled,) the leader's variable in the box QP */
+    int *free_dof;      /* (reduced_n,) the dof of each variable of the box QP */
+    double *coefficients;               /* (n_coupled, 5): the law's quartic, lowest first */
+    double *leader_zero, *follower_zero; /* (n_coupled,) */
+    double *slope, *shift;              /* (n_coupled,): x_f = slope x_l + shift, this solve */
+    double *reduced;    /* the box QP: H m^2, c m, lower m, upper m, z m; then g nv, HT nv m */
+    PyObject *coupling_task; /* its gain is read at every solve */
+    char *box_limited; /* (nv,) 1 where the box's limit holds the dof; NULL: every dof */
+    /* step(): the fixed frame of world-frame point targets (NULL: the hand frame) */
+    const double *anchor_position, *anchor_rotation; /* (3,), (3, 3) */
 } Kernel;
+
+/* A box QP min 1/2 x^T H x + c^T x, lower <= x <= upper, of n variables: the kernel's own
+ * H, c and box, or those left when coupled joints are eliminated. */
+typedef struct {
+    int n;
+    double *H, *c, *lower, *upper;
+} BoxQP;
 
 static double now(void) {
     struct timespec t;
@@ -359,6 +381,11 @@ static void Kernel_dealloc(Kernel *self) {
     PyMem_Free(self->flat);
     PyMem_Free(self->target_records);
     PyMem_Free(self->block_version);
+    PyMem_Free(self->follower_dof);
+    PyMem_Free(self->coefficients);
+    PyMem_Free(self->reduced);
+    PyMem_Free(self->box_limited);
+    Py_XDECREF(self->coupling_task);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -650,10 +677,10 @@ static double box_excess(const double *x, const double *lower, const double *upp
 /* The solve on the kept guess of qpretarget.solvers.active_set.BoxActiveSet._candidate:
  * 1 with x when it passes the KKT tests; else 0, with *readable 1 when the tests were
  * numbers (then self->dual holds the fixed variables' multiplier tests). */
-static int kept_candidate(Kernel *self, const double *sign, double top, double *x,
-                          int *readable) {
-    const int n = self->nv;
-    const double *H = self->H, *c = self->c, *lower = self->lower, *upper = self->upper;
+static int kept_candidate(Kernel *self, const BoxQP *qp, const double *sign, double top,
+                          double *x, int *readable) {
+    const int n = qp->n;
+    const double *H = qp->H, *c = qp->c, *lower = qp->lower, *upper = qp->upper;
     double *system = self->system, *right = self->right, *values = self->values;
     double *dual = self->values + 2 * n;
     *readable = 0;
@@ -715,19 +742,19 @@ static int kept_candidate(Kernel *self, const double *sign, double top, double *
 /* BoxActiveSet.solve: the candidate on the kept guess and, when it fails with readable
  * tests, on GUESS_UPDATES update of the guess (written into sign when it solves, with
  * *changed and *fixed_count; put back when it does not). */
-static int kept_solve(Kernel *self, double *sign, double top, double *x, int *changed,
-                      int *fixed_count) {
-    const int n = self->nv;
+static int kept_solve(Kernel *self, const BoxQP *qp, double *sign, double top, double *x,
+                      int *changed, int *fixed_count) {
+    const int n = qp->n;
     int readable;
     *changed = 0;
     if (!(top > 0.0))
         return 0;
-    if (kept_candidate(self, sign, top, x, &readable))
+    if (kept_candidate(self, qp, sign, top, x, &readable))
         return 1;
     if (!GUESS_UPDATES || !readable)
         return 0;
     double *dual = self->values + 2 * n, *before = self->values + 3 * n;
-    const double *lower = self->lower, *upper = self->upper;
+    const double *lower = qp->lower, *upper = qp->upper;
     for (int i = 0; i < n; i++) {
         before[i] = sign[i];
         if (sign[i] == 0.0) {
@@ -739,7 +766,7 @@ static int kept_solve(Kernel *self, double *sign, double top, double *x, int *ch
             sign[i] = 0.0;
         }
     }
-    if (kept_candidate(self, sign, top, x, &readable)) {
+    if (kept_candidate(self, qp, sign, top, x, &readable)) {
         int fixed = 0;
         for (int i = 0; i < n; i++) {
             fixed += sign[i] != 0.0;
@@ -987,6 +1014,115 @@ fail:
 static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_term,
                             const BoxParameters *box, double *kept_sign, const int *warm,
                             int solve);
+static PyObject *solve_box(Kernel *self, const BoxQP *qp, double *x, double *kept_sign,
+                           const int *warm, double lm_term);
+
+/* The variables of the box QP: the dofs, less the coupled joints' followers. */
+static int box_size(const Kernel *self) {
+    return self->n_coupled ? self->reduced_n : self->nv;
+}
+
+/*
+ * Coupled joints, eliminated. The hard rows of a TendonCouplingTask, J x = -gain e, say
+ * that each follower f of a leader l moves as x_f = s x_l + d, with s = f'(q_l), the law's
+ * slope at q, and d = -gain (q_f - f(q_l)). So x = T z + d over the other dofs z, and the
+ * QP in z is a box QP: H_z = T^T H T, c_z = T^T (c + H d); a follower's box, less d and
+ * divided by s, bounds its leader's variable (a slope of 0 leaves the follower where d
+ * puts it). Its solution is the solution of the QP with the equality rows, which the
+ * pure-Python path solves. Returns 0 with qp the box QP in z, 1 when the box QP has no
+ * point (a follower's box its leader cannot keep), -1 with an exception set.
+ */
+static int eliminate(Kernel *self, BoxQP *qp) {
+    const int nv = self->nv, m = self->reduced_n, k = self->n_coupled;
+    const int *follower = self->follower_dof, *leader = self->leader_dof;
+    const int *column = self->leader_column, *free_dof = self->free_dof;
+    double gain;
+    if (double_attribute(self->coupling_task, name_gain, &gain) != 0)
+        return -1;
+    const double *q = self->qpos;
+    double *slope = self->slope, *shift = self->shift;
+    for (int i = 0; i < k; i++) {
+        /* models.joint_equality_target and joint_equality_slope, in their order */
+        const double *coefficient = self->coefficients + 5 * i;
+        const double x = q[leader[i]] - self->leader_zero[i];
+        const double value = self->follower_zero[i] + coefficient[0]
+                             + x * (coefficient[1] + x * (coefficient[2] + x * (coefficient[3]
+                                                                  + x * coefficient[4])));
+        slope[i] = coefficient[1]
+                   + x * (2.0 * coefficient[2] + x * (3.0 * coefficient[3]
+                                                      + x * 4.0 * coefficient[4]));
+        shift[i] = -gain * (q[follower[i]] - value);
+    }
+    const double *H = qp->H, *c = qp->c, *lower = qp->lower, *upper = qp->upper;
+    double *Hz = self->reduced, *cz = Hz + (size_t)m * m, *lz = cz + m, *uz = lz + m;
+    double *g = uz + 2 * m, *HT = g + nv;
+    /* HT = H T (nv, m) */
+    for (int j = 0; j < nv; j++) {
+        const double *H_row = H + (size_t)j * nv;
+        double *HT_row = HT + (size_t)j * m;
+        for (int a = 0; a < m; a++)
+            HT_row[a] = H_row[free_dof[a]];
+        for (int i = 0; i < k; i++)
+            HT_row[column[i]] += slope[i] * H_row[follower[i]];
+    }
+    /* H_z = T^T HT, its upper triangle mirrored (T^T H T is symmetric; its rounding is
+     * not) */
+    for (int a = 0; a < m; a++)
+        memcpy(Hz + (size_t)a * m, HT + (size_t)free_dof[a] * m, m * sizeof(double));
+    for (int i = 0; i < k; i++) {
+        double *Hz_row = Hz + (size_t)column[i] * m;
+        const double *HT_row = HT + (size_t)follower[i] * m;
+        for (int b = 0; b < m; b++)
+            Hz_row[b] += slope[i] * HT_row[b];
+    }
+    for (int a = 0; a < m; a++)
+        for (int b = 0; b < a; b++)
+            Hz[a * m + b] = Hz[b * m + a];
+    /* c_z = T^T (c + H d) */
+    memcpy(g, c, nv * sizeof(double));
+    for (int j = 0; j < nv; j++)
+        for (int i = 0; i < k; i++)
+            g[j] += H[(size_t)j * nv + follower[i]] * shift[i];
+    for (int a = 0; a < m; a++) {
+        cz[a] = g[free_dof[a]];
+        lz[a] = lower[free_dof[a]];
+        uz[a] = upper[free_dof[a]];
+    }
+    for (int i = 0; i < k; i++) {
+        cz[column[i]] += slope[i] * g[follower[i]];
+        double low = lower[follower[i]] - shift[i], high = upper[follower[i]] - shift[i];
+        if (slope[i] == 0.0) {
+            if (low > 0.0 || high < 0.0)
+                return 1;
+            continue;
+        }
+        low /= slope[i];
+        high /= slope[i];
+        if (slope[i] < 0.0) {
+            const double swap = low;
+            low = high;
+            high = swap;
+        }
+        const int a = column[i];
+        if (isnan(low) || low > lz[a])
+            lz[a] = low;
+        if (isnan(high) || high < uz[a])
+            uz[a] = high;
+    }
+    for (int a = 0; a < m; a++)
+        if (lz[a] > uz[a])
+            return 1;
+    *qp = (BoxQP){m, Hz, cz, lz, uz};
+    return 0;
+}
+
+/* x = T z + d (see eliminate). */
+static void expand(const Kernel *self, const double *z, double *x) {
+    for (int a = 0; a < self->reduced_n; a++)
+        x[self->free_dof[a]] = z[a];
+    for (int i = 0; i < self->n_coupled; i++)
+        x[self->follower_dof[i]] = self->slope[i] * z[self->leader_column[i]] + self->shift[i];
+}
 
 static PyObject *run(Kernel *self, PyObject *x_object, double damping, double lm_term,
                      PyObject *keypoint_parameters, PyObject *posture_parameters,
@@ -1040,14 +1176,15 @@ static PyObject *run(Kernel *self, PyObject *x_object, double damping, double lm
     double *kept_sign = NULL;
     if (kept_object != Py_None) {
         /* a writable array (BoxActiveSet._sign) */
-        kept_sign = (double *)cached_doubles(&self->cache[self->n_cache - 2], kept_object, nv,
-                                             "kept sign");
+        kept_sign = (double *)cached_doubles(&self->cache[self->n_cache - 2], kept_object,
+                                             box_size(self), "kept sign");
         if (kept_sign == NULL)
             return NULL;
     }
     const int *warm = NULL;
     if (warm_object != Py_None) {
-        warm = cached_ints(&self->cache[self->n_cache - 1], warm_object, nv, "warm sense");
+        warm = cached_ints(&self->cache[self->n_cache - 1], warm_object, box_size(self),
+                           "warm sense");
         if (warm == NULL)
             return NULL;
     }
@@ -1169,14 +1306,46 @@ static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_t
             upper[i] = high[i] - self->qpos[i];
             upper[i] *= gain;
         }
+        if (self->box_limited != NULL) /* a limit on some dofs only: the others are free */
+            for (int i = 0; i < nv; i++)
+                if (!self->box_limited[i]) {
+                    lower[i] = -INFINITY;
+                    upper[i] = INFINITY;
+                }
     }
     if (!solve)
         return Py_BuildValue("(iidddiii)", KERNEL_OBJECTIVE, 0, 0.0, NAN, lm_term, 0, 0, 0);
 
-    /* DaqpBackend._solve_box */
-    double top = nv ? -INFINITY : 0.0; /* numpy's max: a NaN wins */
-    for (int i = 0; i < nv; i++) {
-        const double value = H[i * nv + i];
+    /* coupled joints: the box QP in the dofs that follow no other (eliminate()) */
+    BoxQP qp = {nv, H, c, lower, upper};
+    double *solution = x;
+    if (self->n_coupled) {
+        const int outcome = eliminate(self, &qp);
+        if (outcome < 0)
+            return NULL;
+        if (outcome > 0) /* a follower's box that its leader cannot keep: no step */
+            return solve_failed(KERNEL_FAILED, 0, 0.0, 0);
+        solution = qp.upper + qp.n; /* z, after the reduced upper bounds */
+    }
+    PyObject *outcome = solve_box(self, &qp, solution, kept_sign, warm, lm_term);
+    if (outcome != NULL && self->n_coupled) {
+        const long code = PyLong_AsLong(PyTuple_GET_ITEM(outcome, 0));
+        if (code == KERNEL_KEPT || code == KERNEL_SOLVED)
+            expand(self, solution, x);
+    }
+    return outcome;
+}
+
+/* The box QP's solve, as DaqpBackend._solve_box does it: the finite checks, the kept
+ * active set, then DAQP (with its retry) on H and c scaled by their largest diagonal. */
+static PyObject *solve_box(Kernel *self, const BoxQP *qp, double *x, double *kept_sign,
+                           const int *warm, double lm_term) {
+    const int n = qp->n;
+    const double *H = qp->H, *c = qp->c;
+    double *lower = qp->lower, *upper = qp->upper;
+    double top = n ? -INFINITY : 0.0; /* numpy's max: a NaN wins */
+    for (int i = 0; i < n; i++) {
+        const double value = H[i * n + i];
         if (isnan(value)) {
             top = value;
             break;
@@ -1185,7 +1354,7 @@ static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_t
             top = value;
     }
     double check = top, cc = 0.0, ul = 0.0;
-    for (int i = 0; i < nv; i++) {
+    for (int i = 0; i < n; i++) {
         cc += c[i] * c[i];
         ul += upper[i] * lower[i];
     }
@@ -1196,7 +1365,7 @@ static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_t
         double high_sum = 0.0, low_sum = 0.0;
         bupper = self->bupper;
         blower = self->blower;
-        for (int i = 0; i < nv; i++) {
+        for (int i = 0; i < n; i++) {
             bupper[i] = upper[i] < INFINITE_BOUND ? upper[i] : INFINITE_BOUND;
             if (isnan(upper[i]))
                 bupper[i] = upper[i];
@@ -1213,43 +1382,43 @@ static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_t
     if (kept_sign != NULL) {
         double started = now();
         int changed = 0, fixed = 0;
-        if (kept_solve(self, kept_sign, top, x, &changed, &fixed))
+        if (kept_solve(self, qp, kept_sign, top, x, &changed, &fixed))
             return Py_BuildValue("(iidddiii)", KERNEL_KEPT, 0, now() - started, 0.0, lm_term, 0,
                                  changed, fixed);
     }
     const double scale = top > 0.0 ? 1.0 / top : 1.0;
-    for (int i = 0; i < nv * nv; i++)
+    for (int i = 0; i < n * n; i++)
         self->scaled_H[i] = H[i] * scale;
-    for (int i = 0; i < nv; i++)
+    for (int i = 0; i < n; i++)
         self->scaled_c[i] = c[i] * scale;
     int *sense = self->sense;
     if (warm != NULL) {
-        memcpy(sense, warm, nv * sizeof(int));
+        memcpy(sense, warm, n * sizeof(int));
     } else if (kept_sign != NULL) {
         /* the last active set as DAQP's first working set (as the Python adapter's kept
          * daqp.Model carries it): 1 an active upper bound, 3 (active | lower) a lower one */
-        for (int i = 0; i < nv; i++)
+        for (int i = 0; i < n; i++)
             sense[i] = kept_sign[i] > 0.0 ? 3 : (kept_sign[i] < 0.0 ? 1 : 0);
     } else {
-        memset(sense, 0, nv * sizeof(int));
+        memset(sense, 0, n * sizeof(int));
     }
-    DaqpProblem problem = {nv, nv, nv, self->scaled_H, self->scaled_c, NULL, bupper, blower,
+    DaqpProblem problem = {n, n, n, self->scaled_H, self->scaled_c, NULL, bupper, blower,
                            sense, NULL, 0, 0};
     DaqpResult result = {x, self->lam, 0.0, 0.0, 0, 0, 0, 0.0, 0.0};
     double started = now();
     self->quadprog(&result, &problem, &self->settings);
     if (result.exitflag <= 0 && self->has_fallback) {
-        memset(sense, 0, nv * sizeof(int)); /* the retry starts cold */
+        memset(sense, 0, n * sizeof(int)); /* the retry starts cold */
         result = (DaqpResult){x, self->lam, 0.0, 0.0, 0, 0, 0, 0.0, 0.0};
         self->quadprog(&result, &problem, &self->fallback);
     }
     double elapsed = now() - started;
     double xx = 0.0;
-    for (int i = 0; i < nv; i++)
+    for (int i = 0; i < n; i++)
         xx += x[i] * x[i];
     if (result.exitflag <= 0 || !isfinite(xx))
         return solve_failed(KERNEL_FAILED, result.iter, elapsed, result.exitflag);
-    double residual = box_excess(x, lower, upper, nv);
+    double residual = box_excess(x, lower, upper, n);
     if (residual < 0.0)
         residual = 0.0; /* max(excess, 0.0); a NaN stays NaN */
     /* BoxActiveSet.remember_multipliers: the new guess is the sign of -lam (DAQP's lam is
@@ -1257,7 +1426,7 @@ static PyObject *run_parsed(Kernel *self, double *x, double damping, double lm_t
      * number of fixed variables, for kernel.py to tell the BoxActiveSet */
     int changed = 0, fixed = 0;
     if (kept_sign != NULL) {
-        for (int i = 0; i < nv; i++) {
+        for (int i = 0; i < n; i++) {
             const double value = self->lam[i];
             const double guess = value < 0.0 ? 1.0 : (value > 0.0 ? -1.0 : 0.0);
             fixed += guess != 0.0;
@@ -1372,12 +1541,20 @@ static PyObject *Kernel_iterate(Kernel *self, PyObject *args) {
  */
 static PyObject *Kernel_bind_step(Kernel *self, PyObject *args) {
     PyObject *array_type, *records, *flat_object, *writers, *blocks, *block_class,
-        *posture_tasks, *posture_writers, *limit;
-    if (!PyArg_ParseTuple(args, "O!O!OO!O!OO!O!O", &PyType_Type, &array_type, &PyTuple_Type,
+        *posture_tasks, *posture_writers, *limit, *anchor = Py_None;
+    if (!PyArg_ParseTuple(args, "O!O!OO!O!OO!O!O|O", &PyType_Type, &array_type, &PyTuple_Type,
                           &records, &flat_object, &PyTuple_Type, &writers, &PyTuple_Type,
                           &blocks, &block_class, &PyTuple_Type, &posture_tasks, &PyTuple_Type,
-                          &posture_writers, &limit))
+                          &posture_writers, &limit, &anchor))
         return NULL;
+    const double *anchor_position = NULL, *anchor_rotation = NULL;
+    if (anchor != Py_None) {
+        PyObject *position_object, *rotation_object;
+        if (!PyArg_ParseTuple(anchor, "OO", &position_object, &rotation_object)
+            || !(anchor_position = doubles(position_object, 3, 0, "anchor position"))
+            || !(anchor_rotation = doubles(rotation_object, 9, 0, "anchor rotation")))
+            return NULL;
+    }
     const int n_points = (int)PyTuple_GET_SIZE(records);
     if (PyTuple_GET_SIZE(writers) != self->n_keypoint
         || PyTuple_GET_SIZE(blocks) != self->n_keypoint
@@ -1412,17 +1589,11 @@ static PyObject *Kernel_bind_step(Kernel *self, PyObject *args) {
         if ((target_records[i] = doubles(PyTuple_GET_ITEM(records, i), 8, 1, "record"))
             == NULL)
             goto fail;
-    PyObject *binding = PyTuple_Pack(8, records, writers, blocks, block_class, posture_tasks,
-                                     posture_writers, limit, array_type);
+    PyObject *binding = PyTuple_Pack(9, records, writers, blocks, block_class, posture_tasks,
+                                     posture_writers, limit, array_type, anchor);
     if (binding == NULL)
         goto fail;
     Py_XDECREF(self->step_binding);
-    if (self->palm != NULL) {
-        for (int i = 0; i < self->n_palm; i++)
-            PyMem_Free(self->palm[i].columns);
-        PyMem_Free(self->palm);
-    }
-    Py_XDECREF(self->palm_alive);
     PyMem_Free(self->flat);
     PyMem_Free(self->target_records);
     PyMem_Free(self->block_version);
@@ -1442,6 +1613,8 @@ static PyObject *Kernel_bind_step(Kernel *self, PyObject *args) {
     self->posture_tasks = &PyTuple_GET_ITEM(posture_tasks, 0);
     self->posture_writers = &PyTuple_GET_ITEM(posture_writers, 0);
     self->limit = limit;
+    self->anchor_position = anchor_position;
+    self->anchor_rotation = anchor_rotation;
     Py_RETURN_NONE;
 fail:
     PyMem_Free(flat_copy);
@@ -1619,12 +1792,13 @@ static PyObject *Kernel_step(Kernel *self, PyObject *const *args, Py_ssize_t nar
         return NULL;
     double *kept_sign = NULL;
     if (args[6] != Py_None
-        && !(kept_sign = (double *)cached_doubles(&self->cache[self->n_cache - 2], args[6], nv,
-                                                  "kept sign")))
+        && !(kept_sign = (double *)cached_doubles(&self->cache[self->n_cache - 2], args[6],
+                                                  box_size(self), "kept sign")))
         return NULL;
     const int *warm = NULL;
     if (args[7] != Py_None
-        && !(warm = cached_ints(&self->cache[self->n_cache - 1], args[7], nv, "warm sense")))
+        && !(warm = cached_ints(&self->cache[self->n_cache - 1], args[7], box_size(self),
+                                "warm sense")))
         return NULL;
     const double *low = NULL, *high = NULL;
     if (nargs == 9 && args[8] != Py_None) {
@@ -1637,13 +1811,20 @@ static PyObject *Kernel_step(Kernel *self, PyObject *const *args, Py_ssize_t nar
         if (high == NULL)
             return NULL;
     }
-    /* QPController.set_points */
+    /* QPController.set_points: p0 + R p in a fixed frame, else p */
+    const double *p0 = self->anchor_position, *R = self->anchor_rotation;
     for (int i = 0; i < self->n_points; i++) {
         double *target = self->target_records[i];
         const int *flat = self->flat + 3 * i;
-        target[0] = points[flat[0]];
-        target[1] = points[flat[1]];
-        target[2] = points[flat[2]];
+        const double x = points[flat[0]], y = points[flat[1]], z = points[flat[2]];
+        if (p0 == NULL) {
+            target[0] = x;
+            target[1] = y;
+            target[2] = z;
+        } else {
+            for (int j = 0; j < 3; j++)
+                target[j] = p0[j] + (x * R[3 * j] + y * R[3 * j + 1] + z * R[3 * j + 2]);
+        }
     }
     BoxParameters box = {NULL, NULL, 0.0};
     if (step_parameters(self, &box) != 0)
@@ -1717,7 +1898,141 @@ static PyObject *Kernel_kinematics(Kernel *self, PyObject *q_object) {
     Py_RETURN_NONE;
 }
 
+/*
+ * kernel.add_couplings(follower_dofs, leader_dofs, coefficients, leader_zero, follower_zero,
+ *                      task): coupled joints, eliminated from the box QP from then on (see
+ *                      eliminate()): per pair the follower's and the leader's dof (intc,
+ *                      each follower once and none a leader), the law's quartic (k, 5),
+ *                      lowest order first, and the leader's and follower's zero; the task's
+ *                      gain is read at every solve.
+ */
+static PyObject *Kernel_add_couplings(Kernel *self, PyObject *args) {
+    PyObject *followers_object, *leaders_object, *coefficients_object, *leader_zero_object,
+        *follower_zero_object, *task;
+    if (!PyArg_ParseTuple(args, "OOOOOO", &followers_object, &leaders_object,
+                          &coefficients_object, &leader_zero_object, &follower_zero_object,
+                          &task))
+        return NULL;
+    if (self->n_coupled) {
+        PyErr_SetString(PyExc_RuntimeError, "couplings are added once");
+        return NULL;
+    }
+    const int nv = self->nv;
+    Py_ssize_t count = PyObject_Length(followers_object);
+    if (count < 0)
+        return NULL;
+    const int k = (int)count;
+    const int *followers = ints(followers_object, k, "follower dofs");
+    const int *leaders = followers ? ints(leaders_object, k, "leader dofs") : NULL;
+    const double *coefficients = leaders ? doubles(coefficients_object, 5 * k, 0,
+                                                   "coefficients") : NULL;
+    const double *leader_zero = coefficients ? doubles(leader_zero_object, k, 0,
+                                                       "leader zero") : NULL;
+    const double *follower_zero = leader_zero ? doubles(follower_zero_object, k, 0,
+                                                        "follower zero") : NULL;
+    if (follower_zero == NULL)
+        return NULL;
+    if (k < 1 || k >= nv) {
+        PyErr_SetString(PyExc_ValueError, "couplings need 1 to nv - 1 pairs");
+        return NULL;
+    }
+    char *role = PyMem_Calloc(nv, 1); /* 1 a follower, 2 a leader */
+    if (role == NULL) {
+        PyErr_NoMemory();
+        return NULL;
+    }
+    for (int i = 0; i < k; i++) {
+        const int f = followers[i], l = leaders[i];
+        if (f < 0 || f >= nv || l < 0 || l >= nv || f == l || role[f] || role[l] == 1) {
+            PyMem_Free(role);
+            PyErr_SetString(PyExc_ValueError,
+                            "each follower once, on a dof of its own, and no follower a leader");
+            return NULL;
+        }
+        role[f] = 1;
+        role[l] = 2;
+    }
+    for (int i = 0; i < k; i++)
+        if (role[leaders[i]] != 2) {
+            PyMem_Free(role);
+            PyErr_SetString(PyExc_ValueError, "a follower is also a leader");
+            return NULL;
+        }
+    const int m = nv - k;
+    self->follower_dof = PyMem_Malloc((3 * (size_t)k + m) * sizeof(int));
+    self->coefficients = PyMem_Malloc(9 * (size_t)k * sizeof(double));
+    self->reduced = PyMem_Malloc(((size_t)m * m + 5 * (size_t)m + nv + (size_t)nv * m)
+                                 * sizeof(double));
+    if (!self->follower_dof || !self->coefficients || !self->reduced) {
+        PyMem_Free(role);
+        PyErr_NoMemory();
+        return NULL;
+    }
+    self->leader_dof = self->follower_dof + k;
+    self->leader_column = self->leader_dof + k;
+    self->free_dof = self->leader_column + k;
+    int *column_of = PyMem_Malloc(nv * sizeof(int));
+    if (column_of == NULL) {
+        PyMem_Free(role);
+        PyErr_NoMemory();
+        return NULL;
+    }
+    for (int j = 0, a = 0; j < nv; j++)
+        if (role[j] != 1) {
+            column_of[j] = a;
+            self->free_dof[a++] = j;
+        }
+    memcpy(self->follower_dof, followers, k * sizeof(int));
+    memcpy(self->leader_dof, leaders, k * sizeof(int));
+    for (int i = 0; i < k; i++)
+        self->leader_column[i] = column_of[leaders[i]];
+    PyMem_Free(column_of);
+    PyMem_Free(role);
+    memcpy(self->coefficients, coefficients, 5 * (size_t)k * sizeof(double));
+    self->leader_zero = self->coefficients + 5 * k;
+    self->follower_zero = self->leader_zero + k;
+    self->slope = self->follower_zero + k;
+    self->shift = self->slope + k;
+    memcpy(self->leader_zero, leader_zero, k * sizeof(double));
+    memcpy(self->follower_zero, follower_zero, k * sizeof(double));
+    Py_INCREF(task);
+    self->coupling_task = task;
+    self->reduced_n = m;
+    self->n_coupled = k;
+    Py_RETURN_NONE;
+}
+
+/* kernel.limit_dofs(indices): the box's ConfigurationLimit holds these dofs only (intc);
+ * the others are unbounded, as BoxBounds leaves them. */
+static PyObject *Kernel_limit_dofs(Kernel *self, PyObject *indices_object) {
+    const int nv = self->nv;
+    Py_ssize_t count = PyObject_Length(indices_object);
+    if (count < 0)
+        return NULL;
+    const int *indices = ints(indices_object, count, "limited dofs");
+    if (indices == NULL)
+        return NULL;
+    char *limited = PyMem_Calloc(nv + 1, 1);
+    if (limited == NULL)
+        return PyErr_NoMemory();
+    for (Py_ssize_t i = 0; i < count; i++) {
+        if (indices[i] < 0 || indices[i] >= nv) {
+            PyMem_Free(limited);
+            PyErr_SetString(PyExc_ValueError, "a limited dof outside the model");
+            return NULL;
+        }
+        limited[indices[i]] = 1;
+    }
+    PyMem_Free(self->box_limited);
+    self->box_limited = limited;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef Kernel_methods[] = {
+    {"limit_dofs", (PyCFunction)Kernel_limit_dofs, METH_O,
+     "The dofs the box's limit holds (the others unbounded)."},
+    {"add_couplings", (PyCFunction)Kernel_add_couplings, METH_VARARGS,
+     "Coupled joints, eliminated from the box QP from then on."},
     {"add_palms", (PyCFunction)Kernel_add_palms, METH_VARARGS,
      "The rows of palm pose tasks, written by the kernel from then on."},
     {"bind_step", (PyCFunction)Kernel_bind_step, METH_VARARGS,

@@ -15,8 +15,14 @@ for stays in Python, in the same buffers, and is counted (:attr:`StepPlan.python
   whose ``nq`` differs from its ``nv``, or a back-end other than our DAQP one keeps the
   whole solve in Python (:attr:`StepPlan.reason`);
 * limits other than one ``mink.ConfigurationLimit`` on every dof give their box in Python;
-* equality or inequality rows (coupled joints, collision avoidance): the kernel writes
-  :math:`H`, :math:`c` and the box, and the back-end's Python ``solve`` takes the rows.
+* coupled joints (a model's mimic joints and joint equalities, one hard
+  :class:`~qpretarget.tasks.TendonCouplingTask` whose laws are quartics at most, no
+  follower a leader) are eliminated in C: each follower moves with its leader, and the QP
+  left in the other dofs is a box QP, with the same solution
+  (:attr:`StepPlan.eliminated_couplings`);
+* other equality or inequality rows (collision avoidance, a user's hard task): the kernel
+  writes :math:`H`, :math:`c` and the box, and the back-end's Python ``solve`` takes the
+  rows.
 
 Why a plain CPython extension: it needs nothing to build but a C compiler and the Python
 headers (no numpy headers, nanobind or CMake), and no library to link against: MuJoCo's
@@ -51,8 +57,15 @@ from typing import TYPE_CHECKING, Any
 import mink
 import numpy as np
 
+from ..tasks.coupling_law import (
+    CouplingLaw,
+    JointEqualityLaws,
+    LinearCouplingLaw,
+    PolynomialCouplingLaw,
+)
 from ..tasks.keypoint_position_task import KeypointTaskBlock, dof_chain
 from ..tasks.palm_pose_task import SMALL_ANGLE, PalmPoseTask
+from ..tasks.tendon_coupling_task import TendonCouplingTask
 from .active_set import (
     DUAL_TOLERANCE,
     GUESS_UPDATES,
@@ -195,7 +208,8 @@ class StepPlan:
             Python writes into the same buffer (type names, in order).
         python_box: The box limits are computed in Python (not one ConfigurationLimit).
         python_solve: The QP is solved by the back-end's Python ``solve`` (the problem has
-            equality or inequality rows).
+            equality or inequality rows the kernel does not eliminate).
+        eliminated_couplings: The coupled pairs the kernel eliminates (0 for none).
 
     Example:
         >>> import mink
@@ -218,11 +232,16 @@ class StepPlan:
         self.python_rows: list[str] = []
         self.python_box = False
         self.python_solve = False
+        self.eliminated_couplings = 0
+        self._couplings: tuple | None = None  # the coupling task and its laws, when eliminated
+        self._box_n = solver._c.shape[0]  # the box QP's variables
+        self._box_indices: np.ndarray | None = None  # the dofs the box's limit holds
         self._kernel: Any = None
         self._backend = solver.backend
         self._python_slices: tuple = ()
         self._iterates = False
-        self._step_binding: tuple = (None, -1)  # the point tasks and bindings step() bound
+        # the point tasks, bindings and anchor step() bound
+        self._step_binding: tuple = (None, -1, None)
         self._build()
 
     def summary(self) -> str:
@@ -249,6 +268,8 @@ class StepPlan:
             parts.append("box in Python")
         if self.python_solve:
             parts.append("rows solved in Python")
+        if self.eliminated_couplings:
+            parts.append(f"{self.eliminated_couplings} coupled joints eliminated")
         return "compiled" + (f" ({'; '.join(parts)})" if parts else "")
 
     def _refuse(self, reason: str) -> None:
@@ -312,10 +333,13 @@ class StepPlan:
         box_limits = solver._box.limits
         self._box_limit = None
         if (len(box_limits) == 1 and type(box_limits[0]) is mink.ConfigurationLimit
-                and box_limits[0].indices.size == nv):
+                and limits_dofs_of_the_model(box_limits[0], nv)):
             self._box_limit = box_limits[0]
         self.python_box = self._box_limit is None
-        self.python_solve = bool(solver.constraints or solver._inequalities.limits)
+        couplings = (None if solver._inequalities.limits
+                     else _eliminable_couplings(solver.constraints, nv))
+        self.python_solve = couplings is None and bool(
+            solver.constraints or solver._inequalities.limits)
         self._lam = np.zeros(nv)
         options = backend.options
         fallback = backend._fallback
@@ -330,6 +354,19 @@ class StepPlan:
             if palms:
                 self._kernel.add_palms(tuple(palms), _FUNCTIONS[6:10], data.xquat,
                                        SMALL_ANGLE)
+            limit = self._box_limit
+            if limit is not None and limit.indices.size != nv:
+                # a model with unlimited joints (a free hand base): those stay unbounded
+                self._kernel.limit_dofs(np.ascontiguousarray(limit.indices, dtype=np.intc))
+            self._box_indices = None if limit is None else limit.indices
+            if couplings is not None:
+                task, followers, leaders, coefficients, leader_zero, follower_zero = couplings
+                self._kernel.add_couplings(followers, leaders, coefficients, leader_zero,
+                                           follower_zero, task)
+                self._couplings = (task, task.laws, tuple(task.laws), task.j1_dofs,
+                                   task.j2_dofs, task.j1_qpos, task.j2_qpos)
+                self.eliminated_couplings = followers.shape[0]
+                self._box_n = nv - followers.shape[0]
         except (ValueError, TypeError, KeyError) as error:
             self._refuse(f"the kernel refused the problem: {error}")
             return
@@ -352,7 +389,8 @@ class StepPlan:
         Python)."""
         backend = self._backend
         return (self.compiled and self.solver.backend is backend
-                and DaqpBackend.solve is _DAQP_SOLVE and "solve" not in backend.__dict__)
+                and DaqpBackend.solve is _DAQP_SOLVE and "solve" not in backend.__dict__
+                and self._couplings_as_planned() and self._limit_as_planned())
 
     @property
     def iterates(self) -> bool:
@@ -360,7 +398,28 @@ class StepPlan:
         kinematics in Python (rows or box) or solves in Python."""
         backend = self._backend
         return (self._iterates and self.solver.backend is backend
-                and DaqpBackend.solve is _DAQP_SOLVE and "solve" not in backend.__dict__)
+                and DaqpBackend.solve is _DAQP_SOLVE and "solve" not in backend.__dict__
+                and self._couplings_as_planned() and self._limit_as_planned())
+
+    def _limit_as_planned(self) -> bool:
+        """Whether the box's limit still holds the dofs the kernel was told of (mink keeps
+        them in a read-only ``indices``; one set anew is solved in Python)."""
+        limit = self._box_limit
+        return limit is None or limit.indices is self._box_indices
+
+    def _couplings_as_planned(self) -> bool:
+        """Whether the eliminated coupling task is still the one the kernel was given: the
+        solver's only constraint, with the same laws and joints (its gain is read at every
+        solve); an edited one is solved in Python from then on, as its rows say."""
+        couplings = self._couplings
+        if couplings is None:
+            return True
+        task, laws, law_items = couplings[:3]
+        constraints = self.solver.constraints
+        return (len(constraints) == 1 and constraints[0] is task and task.laws is laws
+                and tuple(laws) == law_items and task.j1_dofs is couplings[3]
+                and task.j2_dofs is couplings[4] and task.j1_qpos is couplings[5]
+                and task.j2_qpos is couplings[6])
 
     def _parameters(self) -> tuple[tuple, tuple]:
         """What the kernel reads of the tasks at this solve (see the writers'
@@ -389,7 +448,7 @@ class StepPlan:
             if changed and backend._kept is not None:
                 backend._kept.sign_written(fixed)
             if backend.warm_start:
-                backend._box_active = (self._lam != 0).astype(np.intc)
+                backend._box_active = (self._lam[:self._box_n] != 0).astype(np.intc)
             backend.previous = x
             return QPResult(x, True, iterations, elapsed, "solved", residual)
         if code == KERNEL.FAILED:
@@ -419,7 +478,7 @@ class StepPlan:
             return guarded_solve(backend, solver._H, solver._c, solver.lower, solver.upper,
                                  A, b, G, h)
         assert isinstance(backend, DaqpBackend)
-        kept = backend.box_buffers(x.shape[0])
+        kept = backend.box_buffers(self._box_n)
         outcome = self._kernel.solve(x, solver.damping, lm_term, keypoint, posture, box,
                                      None if kept is None else kept._sign,
                                      backend._box_active if backend.warm_start else None, True)
@@ -437,9 +496,9 @@ class StepPlan:
         assert isinstance(backend, DaqpBackend)
         keypoint = tuple([writer.kernel_parameters() for writer in self._keypoint_writers])
         posture = tuple([writer.kernel_parameters() for writer in self._posture_writers])
-        n = q.shape[0]
+        n, box_n = q.shape[0], self._box_n
         x, moved = np.empty(n), np.empty(n)
-        kept = backend._kept if backend._box_size == n else backend.box_buffers(n)
+        kept = backend._kept if backend._box_size == box_n else backend.box_buffers(box_n)
         outcome = self._kernel.iterate(q, moved, x, solver.damping, 0.0, keypoint, posture,
                                        self._box(), None if kept is None else kept._sign,
                                        backend._box_active if backend.warm_start else None,
@@ -450,28 +509,31 @@ class StepPlan:
         return result, (moved if inside else None)
 
     def step(self, q: np.ndarray, points: np.ndarray, dt: float, point_tasks: Sequence[Any],
-             flat: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None = None
+             flat: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None = None,
+             anchor: tuple[np.ndarray, np.ndarray] | None = None
              ) -> tuple[QPResult, np.ndarray | None] | None:
         """A control step of one QP iteration in one call (the plan must :attr:`iterate
         <iterates>`): when ``q`` is a float64 array of nv numbers, ``dt`` a float in
         (0, inf) and ``q`` and the tracked points finite, the tracked points (``points``,
         the 21 hand points, at the flat indices ``flat``, intc (3 P,)) written as the
-        targets of ``point_tasks``, then what :meth:`iterate` does; None, with nothing
+        targets of ``point_tasks`` (in the fixed frame ``anchor``, a position (3,) and a
+        rotation (3, 3), when given: :math:`p_0 + R p`), then what :meth:`iterate` does; None, with nothing
         changed, for any other inputs (the caller's checks then say what is wrong).
 
         The tasks' parameters are read at the step as :meth:`iterate` reads them: a run
         of keypoint tasks' again when its block's version (bumped by their setters) or a
         binding of blocks changed, a posture task's and the limit's every time.
         """
-        if self._step_binding[0] is not point_tasks or (
-                self._step_binding[1] != KeypointTaskBlock.bindings):
-            self._bind_step(point_tasks, flat)
+        binding = self._step_binding
+        if binding[0] is not point_tasks or binding[1] != KeypointTaskBlock.bindings or (
+                binding[2] is not anchor):
+            self._bind_step(point_tasks, flat, anchor)
         solver = self.solver
         backend = solver.backend
         assert isinstance(backend, DaqpBackend)
-        n = solver._c.shape[0]
+        n, box_n = solver._c.shape[0], self._box_n
         x, moved = np.empty(n), np.empty(n)
-        kept = backend._kept if backend._box_size == n else backend.box_buffers(n)
+        kept = backend._kept if backend._box_size == box_n else backend.box_buffers(box_n)
         outcome = self._kernel.step(q, points, dt, moved, x, solver.damping,
                                     None if kept is None else kept._sign,
                                     backend._box_active if backend.warm_start else None,
@@ -483,7 +545,8 @@ class StepPlan:
         inside = code == KERNEL.KEPT or (code == KERNEL.SOLVED and outcome[3] <= 0.0)
         return result, (moved if inside else None)
 
-    def _bind_step(self, point_tasks: Sequence[Any], flat: np.ndarray) -> None:
+    def _bind_step(self, point_tasks: Sequence[Any], flat: np.ndarray,
+                   anchor: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Tell the kernel where :meth:`step` writes the targets and reads the tasks."""
         KeypointTaskBlock.settle(point_tasks)
         writers = self._keypoint_writers
@@ -491,8 +554,70 @@ class StepPlan:
                                np.ascontiguousarray(flat, dtype=np.intc), tuple(writers),
                                tuple(writer.block for writer in writers), KeypointTaskBlock,
                                tuple(writer.task for writer in self._posture_writers),
-                               self._posture_writers, self._box_limit)
-        self._step_binding = (point_tasks, KeypointTaskBlock.bindings)
+                               self._posture_writers, self._box_limit,
+                               None if anchor is None else tuple(anchor))
+        self._step_binding = (point_tasks, KeypointTaskBlock.bindings, anchor)
+
+
+def limits_dofs_of_the_model(limit: mink.ConfigurationLimit, nv: int) -> bool:
+    """Whether ``limit`` bounds dofs of the model, each once, with a bound per dof
+    (``lower`` and ``upper`` of length nv): what the kernel's box reads."""
+    indices = np.asarray(limit.indices)
+    return (np.shape(limit.lower) == (nv,) and np.shape(limit.upper) == (nv,)
+            and indices.ndim == 1 and np.unique(indices).size == indices.size
+            and bool(np.all((indices >= 0) & (indices < nv))))
+
+
+def _law_quartics(law: CouplingLaw, pairs: int) -> tuple[np.ndarray, np.ndarray,
+                                                          np.ndarray] | None:
+    """A coupling law as MuJoCo's joint-equality quartic per pair: ``(coefficients (pairs,
+    5), leader_zero, follower_zero)``, or None for a law of no such form."""
+    zeros = np.zeros(pairs)
+    if type(law) is JointEqualityLaws:
+        if len(law.couplings) != pairs:
+            return None
+        return (np.ascontiguousarray(law._polycoef.T), law._leader_zero.copy(),
+                law._follower_zero.copy())
+    coefficients: tuple[float, ...]
+    if type(law) is LinearCouplingLaw:
+        coefficients = (law.offset, law.ratio, 0.0, 0.0, 0.0)
+    elif type(law) is PolynomialCouplingLaw and len(law.coefficients) <= 5:
+        coefficients = tuple(law.coefficients) + (0.0,) * (5 - len(law.coefficients))
+    else:
+        return None
+    return np.tile(np.array(coefficients, dtype=float), (pairs, 1)), zeros, zeros.copy()
+
+
+def _eliminable_couplings(constraints: Sequence[Any], nv: int) -> tuple | None:
+    """What the kernel needs to eliminate the solver's hard rows, when they are one
+    :class:`~qpretarget.tasks.TendonCouplingTask` of one law for all pairs (or one per pair)
+    of quartic form at most, each follower once and none a leader: ``(task, followers,
+    leaders, coefficients, leader_zero, follower_zero)``; else None."""
+    if len(constraints) != 1 or type(constraints[0]) is not TendonCouplingTask:
+        return None
+    task = constraints[0]
+    followers = np.ascontiguousarray(task.j1_dofs, dtype=np.intc)
+    leaders = np.ascontiguousarray(task.j2_dofs, dtype=np.intc)
+    pairs = followers.shape[0]
+    if (pairs == 0 or pairs >= nv or np.unique(followers).size != pairs
+            or np.intersect1d(followers, leaders).size
+            or not np.array_equal(task.j1_dofs, task.j1_qpos)
+            or not np.array_equal(task.j2_dofs, task.j2_qpos)):
+        return None
+    laws = task.laws
+    if all(law is laws[0] for law in laws):
+        quartics = _law_quartics(laws[0], pairs)
+        if quartics is None:
+            return None
+        coefficients, leader_zero, follower_zero = quartics
+    else:
+        per_pair = [_law_quartics(law, 1) for law in laws]
+        if any(item is None or type(law) is JointEqualityLaws
+               for item, law in zip(per_pair, laws, strict=True)):
+            return None
+        coefficients = np.vstack([item[0] for item in per_pair])  # type: ignore[index]
+        leader_zero, follower_zero = np.zeros(pairs), np.zeros(pairs)
+    return task, followers, leaders, coefficients, leader_zero, follower_zero
 
 
 def plan_for(solver: IKSolver) -> StepPlan:
