@@ -517,8 +517,9 @@ class StepPlan:
         (0, inf) and ``q`` and the tracked points finite, the tracked points (``points``,
         the 21 hand points, at the flat indices ``flat``, intc (3 P,)) written as the
         targets of ``point_tasks`` (in the fixed frame ``anchor``, a position (3,) and a
-        rotation (3, 3), when given: :math:`p_0 + R p`), then what :meth:`iterate` does; None, with nothing
-        changed, for any other inputs (the caller's checks then say what is wrong).
+        rotation (3, 3), when given: :math:`p_0 + R p`), then what :meth:`iterate` does;
+        None, with nothing changed, for any other inputs (the caller's checks then say what
+        is wrong).
 
         The tasks' parameters are read at the step as :meth:`iterate` reads them: a run
         of keypoint tasks' again when its block's version (bumped by their setters) or a
