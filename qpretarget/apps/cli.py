@@ -46,6 +46,7 @@ _positive_rate = _number(float, 0.0, False, " [Hz]")
 _positive_seconds = _number(float, 0.0, False, " [s]")
 _non_negative_metres = _number(float, 0.0, True, " [m]")
 _positive_int = _number(int, 0, False, "")
+_positive_float = _number(float, 0.0, False, "")
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -1000,7 +1001,7 @@ def _plain_text(rst: str) -> str:
 
 
 def _sim_grasp(args: argparse.Namespace) -> int:
-    from .grasp_experiment import DEFAULT_CONTROLLERS, run_grasp_experiment
+    from .grasp_experiment import DEFAULT_CONTROLLERS, MOUNTED_KP_SCALE, run_grasp_experiment
 
     started = time.perf_counter()
     check_output_folder(args.out, "--out")
@@ -1017,7 +1018,9 @@ def _sim_grasp(args: argparse.Namespace) -> int:
         scene=args.scene,
         assist=args.assist, hpe_rate=args.hpe_rate, seed=args.seed, quick=args.quick,
         progress=not args.quiet, generate=args.objects,
-        filter_rate=None if args.filter_per_reading else 30.0)
+        filter_rate=None if args.filter_per_reading else 30.0, model=args.model,
+        keypoint_map=args.keypoint_map,
+        kp_scale=MOUNTED_KP_SCALE if args.kp_scale is None else args.kp_scale)
     out = Path(args.out)
     print((out / "report.md").read_text(encoding="utf-8"))
     generated = (f", the generated scene {out / 'scene.xml'}" if args.objects is not None
@@ -1281,6 +1284,18 @@ def build_parser() -> argparse.ArgumentParser:
                             "capsules, ellipsoids; seeded by --seed) on the --scene's table "
                             "instead of its own objects; written as DIR/scene.xml "
                             "(default: the scene's objects)")
+    grasp.add_argument("--model", default=None, metavar="M",
+                       help="another hand (a built-in name, an MJCF or URDF file) in place "
+                            "of the scene's robot, on a six-dof actuated mount before the "
+                            "scene's table and objects (written as "
+                            "DIR/<hand>_mounted_table.xml)")
+    grasp.add_argument("--keypoint-map", default=None, metavar="MAP",
+                       help="with --model: its keypoint map (a shipped map's name, a JSON "
+                            "file or a dex-retargeting config; default: found as for "
+                            "retarget --model)")
+    grasp.add_argument("--kp-scale", type=_positive_float, default=None, metavar="F",
+                       help="with --model: the factor on its finger servos' stiffness "
+                            "(default: 2, as the shipped scene doubles its hand's)")
     grasp.add_argument("--quick", action="store_true",
                        help="one trial per controller, object and assist setting (CI)")
     grasp.add_argument("--filter-per-reading", action="store_true",

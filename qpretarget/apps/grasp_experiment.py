@@ -47,6 +47,11 @@ def success_cell(successes: int, trials: int) -> str:
     return f"{successes}/{trials} ({100.0 * successes / trials:.0f}%)"
 
 
+#: The factor on a mounted hand's finger servos' stiffness (``--model``): the shipped
+#: scene's for its own hand (``shadow_ur10_table.xml``: x2, the reasons are there).
+MOUNTED_KP_SCALE = 2.0
+
+
 def run_grasp_experiment(out: str | Path, trials: int = 20,
                          controllers: Sequence[str] = DEFAULT_CONTROLLERS,
                          scene: str | Path = "shadow_ur10_table",
@@ -55,7 +60,10 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
                          progress: bool = True, assist_mode: str = "auto",
                          generate: int | None = None,
                          scale_jitter: float | None = None,
-                         filter_rate: float | None = 30.0) -> dict[str, Any]:
+                         filter_rate: float | None = 30.0,
+                         model: str | Path | None = None,
+                         keypoint_map: Any = None,
+                         kp_scale: float = MOUNTED_KP_SCALE) -> dict[str, Any]:
     """Run the experiment and write its files; return the results.
 
     Args:
@@ -83,6 +91,13 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
         filter_rate: The HPE rate the keypoint low-pass's factor is meant for
             (:attr:`~qpretarget.sim.trial.TrialSpec.filter_rate`; None: per reading as
             configured, whatever the rate).
+        model: Another hand (a built-in name, an MJCF or a URDF file, with
+            ``keypoint_map`` as :func:`~qpretarget.models.load_model` takes it) in place of
+            the scene's robot: on a six-dof actuated mount before the scene's table and
+            objects (:func:`~qpretarget.sim.mount.mounted_hand_scene`), written as
+            ``DIR/<hand>_mounted_table.xml``.
+        kp_scale: With ``model``, the factor on its finger servos' stiffness in the
+            scene's copy (default :data:`MOUNTED_KP_SCALE`, the shipped scene's).
     """
     if assist_mode not in ASSIST_MODES:
         raise InvalidParameter(f"{{option}} must be one of {', '.join(ASSIST_MODES)}, got "
@@ -107,6 +122,14 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
             scale_jitter = 0.0
     else:
         world = Scene.load(scene)
+    mounted: Path | None = None
+    if model is not None:
+        from ..models import load_model
+        from ..sim.mount import mounted_hand_scene
+
+        hand = load_model(model, keypoint_map)
+        mounted = mounted_hand_scene(hand, out, like=world.path, kp_scale=kp_scale)
+        world = Scene(mounted, keypoint_map=hand.keypoint_map)
     jitter = TrialSpec.scale_jitter if scale_jitter is None else float(scale_jitter)
     names = sorted(world.objects) if objects is None else list(objects)
     count = 1 if quick else trials
@@ -134,6 +157,9 @@ def run_grasp_experiment(out: str | Path, trials: int = 20,
     wall = time.perf_counter() - started
     results = {
         "settings": {"scene": str(scene) if generate is None else str(out / "scene.xml"),
+                     "model": None if model is None else str(model),
+                     "mounted_scene": None if mounted is None else str(mounted),
+                     "kp_scale": None if model is None else float(kp_scale),
                      "objects": names, "controllers": list(controllers),
                      "generated": None if generated is None else {
                          "count": generate, "seed": seed, "base": str(scene),
@@ -195,6 +221,9 @@ def report_markdown(results: dict[str, Any]) -> str:
            f"{settings['generated']['seed']}) on the table of "
            f"`{settings['generated']['base']}`; columns per shape class.", ""]
           if settings.get("generated") and column == "shape" else []),
+        *([f"Hand `{settings['model']}` on a six-dof actuated mount in place of the scene's "
+           f"robot (`{settings['mounted_scene']}`; finger servos' kp x"
+           f"{settings['kp_scale']:g}).", ""] if settings.get("model") else []),
         f"Scene `{settings['scene']}`; {settings['trials']} trial(s) per controller, object "
         f"and assist setting; HPE at {settings['hpe_rate']:g} Hz with 2 mm noise and 5 % "
         f"dropouts; seeds {settings['seed']}..{settings['seed'] + settings['trials'] - 1} "

@@ -88,7 +88,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidParameter
-from ..keypoints import FINGERS, KEYPOINT_INDEX
+from ..keypoints import KEYPOINT_INDEX
 from ..models import RobotModel
 from ..solvers import IKSolver
 from ..tasks.grasp_assist_task import (
@@ -213,7 +213,7 @@ class GraspAssist:
         self.solver = IKSolver(self.configuration, [self.task, self.hold],
                                limits=[mink.ConfigurationLimit(robot.model, gain=1.0)],
                                solver=solver)
-        self.tip_points = [KEYPOINT_INDEX[f"{finger}_tip"] for finger in FINGERS]
+        self.tip_points = [KEYPOINT_INDEX[f"{finger}_tip"] for finger in self.task.fingers]
         self.active_steps = 0
         self.controller: Any = None
         self._in_tasks = False

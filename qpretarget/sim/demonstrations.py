@@ -486,22 +486,83 @@ def pinch_geometry(robot: RobotModel, hand: HumanHand, width: float
     return 0.5 * (thumb[at] + fingers[at]), direction / np.linalg.norm(direction)
 
 
+#: How far from a signed axis of the hand frame [deg] the planner's palm axes may be to be
+#: taken as that axis (a palm frame drawn square to the palm, as most models' are).
+AXIS_SNAP_DEG = 20.0
+
+
+def planner_frame(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """The palm frame the planner places, in the robot's hand frame: its origin (3,), the
+    wrist keypoint, and its axes (3, 3, columns): x toward the thumb's side of the palm
+    (the index knuckle's side of the little or last knuckle), y out of the back of the
+    hand, z along the fingers (wrist to the knuckles' centre). An axis within
+    :data:`AXIS_SNAP_DEG` of a hand-frame axis is taken as that axis.
+
+    The built-in hands' palm frames are this frame (their wrist at the palm's origin, the
+    fingers along z, the palm facing -y); another hand's is found from its keypoint map,
+    so the same plan places any hand.
+
+    Example:
+        >>> from qpretarget.models import load_model
+        >>> origin, axes = planner_frame(load_model("shadow_hand"))
+        >>> origin.tolist(), axes.tolist() == np.eye(3).tolist()
+        ([0.0, 0.0, 0.0], True)
+    """
+    points = robot.hand_frame_keypoints()
+    mapped = robot.mapped
+    knuckles = [k for k in (5, 9, 13, 17) if mapped[k]]
+    if len(knuckles) < 2 or not mapped[0]:
+        raise InvalidParameter(
+            f"{robot.name}'s map needs the wrist and two finger knuckles (MCPs) for the "
+            "grasp planner to place its palm; add them to its keypoint map.")
+    fingers = points[knuckles].mean(axis=0) - points[0]
+    fingers = fingers / np.linalg.norm(fingers)
+    thumb_side = points[knuckles[0]] - points[knuckles[-1]]
+    thumb_side = thumb_side - fingers * float(thumb_side @ fingers)
+    thumb_side = thumb_side / np.linalg.norm(thumb_side)
+    if robot.side == "left":
+        # A mirrored hand: the frame stays right-handed with y out of the back, so its x
+        # points away from the thumb.
+        thumb_side = -thumb_side
+    axes = np.column_stack([thumb_side, np.cross(fingers, thumb_side), fingers])
+    snapped = np.zeros((3, 3))
+    for column in range(3):
+        axis = int(np.argmax(np.abs(axes[:, column])))
+        snapped[axis, column] = np.sign(axes[axis, column])
+    turn = np.degrees(np.arccos(np.clip((np.trace(snapped.T @ axes) - 1.0) / 2.0, -1, 1)))
+    if abs(np.linalg.det(snapped) - 1.0) < 1e-9 and turn <= AXIS_SNAP_DEG:
+        axes = snapped
+    return points[0].copy(), axes
+
+
+def _to_robot(frame: tuple[np.ndarray, np.ndarray],
+              pose: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The robot's palm pose whose planner frame (``frame``, :func:`planner_frame`) is at
+    ``pose`` (position, rotation)."""
+    origin, axes = frame
+    rotation = pose[1] @ axes.T
+    if not origin.any():
+        return pose[0], rotation
+    return pose[0] - rotation @ origin, rotation
+
+
 def _palm_face(robot: RobotModel) -> float:
-    """How far the hand body's collision geoms reach along the palm normal (-y of the palm
-    frame) from the palm frame's origin [m]."""
+    """How far the hand body's collision geoms reach along the palm normal (-y of the
+    planner's frame, :func:`planner_frame`) from the planner frame's origin [m]."""
     data = mujoco.MjData(robot.model)
     robot.forward(data, robot.initial_q())
     origin, axes = robot.hand_pose(data)
+    frame_origin, frame_axes = planner_frame(robot)
+    normal = frame_axes @ np.array([0.0, -1.0, 0.0])
     face = 0.0
     for geom in range(robot.model.ngeom):
         if (robot.model.geom_bodyid[geom] == robot.hand_body_id
                 and robot.model.geom_contype[geom]):
-            local = axes.T @ (data.geom_xpos[geom] - origin)
+            local = axes.T @ (data.geom_xpos[geom] - origin) - frame_origin
             extent = support_extent(_shape_name(robot.model.geom_type[geom]),
                                     robot.model.geom_size[geom],
-                                    axes.T @ data.geom_xmat[geom].reshape(3, 3),
-                                    np.array([0.0, -1.0, 0.0]))
-            face = max(face, extent - local[1])
+                                    axes.T @ data.geom_xmat[geom].reshape(3, 3), normal)
+            face = max(face, extent + float(local @ normal))
     return face
 
 
@@ -681,6 +742,7 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
         radial = np.array([1.0, 0.0, 0.0])
     radial = radial / np.linalg.norm(radial)
     face = _palm_face(robot)
+    frame = planner_frame(robot)
     kind = grasp_kind(obj, plan, rotation, support_height)
     if kind == "pinch":
         # The thumb-to-fingers direction along the object's narrowest horizontal width
@@ -689,6 +751,8 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
         squeeze, width = squeeze_direction(obj, rotation, radial,
                                            max_width=plan.top_max_width)
         point, direction = pinch_geometry(robot, hand or HumanHand(), width)
+        # in the planner's frame
+        point, direction = frame[1].T @ (point - frame[0]), frame[1].T @ direction
         facing = np.array([0.0, -1.0, 0.0])
         facing = facing - direction * float(facing @ direction)
         facing /= np.linalg.norm(facing)
@@ -701,7 +765,7 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
         for angle in np.radians(np.arange(0.0, plan.top_max_pitch + 1e-9, 5.0)):
             for sign in (1.0, -1.0):
                 turn = Rotation.from_rotvec(sign * angle * squeeze).as_matrix() @ palm_rotation
-                poses.append((position - turn @ point, turn))
+                poses.append(_to_robot(frame, (position - turn @ point, turn)))
         return _least_turned_clear(robot, poses, plan, surface or _flat_surface(
             obj, position, rotation, support_height))
     if kind == "top":
@@ -719,9 +783,9 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
             # the fingers.
             palm_rotation = np.column_stack([across, normal_up, pointing])
             reach = support_extent(obj.shape, obj.size, rotation, normal_up)
-            poses.append((position + normal_up * (reach + face + plan.top_standoff)
-                          - pointing * plan.top_grip_depth - across * plan.top_offset,
-                          palm_rotation))
+            poses.append(_to_robot(frame, (
+                position + normal_up * (reach + face + plan.top_standoff)
+                - pointing * plan.top_grip_depth - across * plan.top_offset, palm_rotation)))
         return _least_turned_clear(robot, poses, plan, surface or _flat_surface(
             obj, position, rotation, support_height))
     normal = np.cross(up, radial)  # the palm's normal, toward the object
@@ -737,7 +801,7 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
     palm_position = (position - normal * (reach + face + plan.standoff)
                      - fingers * plan.grip_depth)
     palm_position[2] = height
-    return palm_position, palm_rotation
+    return _to_robot(frame, (palm_position, palm_rotation))
 
 
 def side_grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
@@ -793,7 +857,7 @@ def grasp_demonstration(robot: RobotModel, obj: SceneObject, position: np.ndarra
     home = robot.home_hand_pose()
     kind = grasp_kind(obj, plan, rotation, support_height)
     grasp = grasp_palm(robot, obj, position, rotation, plan, support_height, surface, hand)
-    normal = grasp[1] @ np.array([0.0, -1.0, 0.0])
+    normal = grasp[1] @ planner_frame(robot)[1] @ np.array([0.0, -1.0, 0.0])
     pregrasp = (grasp[0] - normal * plan.pregrasp, grasp[1])
     start_wrist, pre_wrist, grasp_wrist = wrist_for(home), wrist_for(pregrasp), wrist_for(grasp)
 

@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 
 from ..exceptions import InvalidParameter
-from ..keypoints import TIP_POINTS
+from ..keypoints import FINGERS, TIP_POINTS
 from ..retarget import Retargeter
 from .assist import GraspAssist
 from .scene import TrialModel
@@ -343,6 +343,10 @@ class SimulationLoop:
         # The assisted fingers' geoms, for their forces on the object.
         self._fingers = (None if assist is None else simulation.finger_geoms(
             assist.task.tip_bodies, self._palm_body))
+        # The record's five columns (thumb first) the assisted fingers fill; a hand
+        # without some finger leaves its column unpressed.
+        self._finger_columns = (None if assist is None else
+                                [FINGERS.index(finger) for finger in assist.task.fingers])
 
     def run(self, hpe_t: np.ndarray, keypoints: np.ndarray, duration: float | None = None,
             record: bool = True, progress: bool = False) -> tuple[LoopStats, dict[str, Any]]:
@@ -448,9 +452,10 @@ class SimulationLoop:
                 log["palm_distance"][k] = float(np.linalg.norm(
                     data.xpos[self._palm_body] - log["object_pos"][k]))
                 if assist is not None and self._fingers is not None:
-                    log["assist_active"][k] = assist.task.active
-                    log["press_depth"][k] = assist.task.press_depths()
-                    log["finger_force"][k] = simulation.finger_forces(self._fingers)
+                    columns = self._finger_columns
+                    log["assist_active"][k, columns] = assist.task.active
+                    log["press_depth"][k, columns] = assist.task.press_depths()
+                    log["finger_force"][k, columns] = simulation.finger_forces(self._fingers)
             if self.realtime:
                 # An absolute schedule: cycle k ends at started + (k + 1) T_c, so a late
                 # wake-up is made up by the next cycles instead of adding up.

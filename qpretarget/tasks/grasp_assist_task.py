@@ -164,7 +164,8 @@ class GraspAssistTask(RowsIntoTask):
                  depth: float = DEFAULT_DEPTH, activation_range: float = DEFAULT_RANGE,
                  release_range: float | None = None, cost: npt.ArrayLike = 1.0,
                  gain: float = 1.0, lm_damping: float = 0.0,
-                 fingers: Sequence[str] = FINGERS, ramp_time: float = DEFAULT_RAMP_TIME,
+                 fingers: Sequence[str] | None = None,
+                 ramp_time: float = DEFAULT_RAMP_TIME,
                  opposition: float | None = DEFAULT_OPPOSITION,
                  keep_opposition: float | None = None,
                  activation_from: str = "command", finger_joints_only: bool = False,
@@ -183,7 +184,9 @@ class GraspAssistTask(RowsIntoTask):
             cost: Weight per finger (scalar or one per finger) [cost]/[m].
             gain: Task gain in [0, 1].
             lm_damping: Levenberg-Marquardt damping.
-            fingers: The fingers assisted (default: all five).
+            fingers: The fingers assisted (default: the robot's driven fingers,
+                :attr:`~qpretarget.models.RobotModel.fingers`: all five on a five-finger
+                hand).
             ramp_time: Time over which a press ramps in [s] (0: at once).
             opposition: How far across the object an opposing contact's normal must point,
                 -n_i . n_j >= this (None: press every candidate).
@@ -199,7 +202,7 @@ class GraspAssistTask(RowsIntoTask):
                 finger that damps a pressed finger's joint steps (zero error: a damped
                 least-squares step, see the class docstring).
         """
-        self.fingers = tuple(fingers)
+        self.fingers = tuple(robot.fingers if fingers is None else fingers)
         unknown = [finger for finger in self.fingers if finger not in FINGERS]
         if unknown or not self.fingers:
             raise InvalidParameter(
