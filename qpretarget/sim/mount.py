@@ -181,10 +181,10 @@ def mounted_hand_scene(robot: RobotModel, out_dir: str | Path,
             ctrlrange=f"{-reach} {reach}", ctrllimited="true", forcelimited="false",
             gear="1"))
     # Keyframes: the mount's joints and servos come first, at zero.
-    for key in root.iter("key"):
+    for keyframe in root.iter("key"):
         for attribute in ("qpos", "qvel", "ctrl"):
-            if key.get(attribute):
-                key.set(attribute, "0 0 0 0 0 0 " + key.get(attribute, ""))
+            if keyframe.get(attribute):
+                keyframe.set(attribute, "0 0 0 0 0 0 " + keyframe.get(attribute, ""))
     _add_scene_parts(root, Path(scene_path(like)))
     if kp_scale is not None:
         if not (np.isfinite(kp_scale) and kp_scale > 0):

@@ -206,7 +206,7 @@ class GraspAssistTask(RowsIntoTask):
         unknown = [finger for finger in self.fingers if finger not in FINGERS]
         if unknown or not self.fingers:
             raise InvalidParameter(
-                f"fingers must be some of {', '.join(FINGERS)}, got {list(fingers)}.")
+                f"fingers must be some of {', '.join(FINGERS)}, got {list(self.fingers)}.")
         #: Assisted fingers; the rows are one per finger, then the step rows (if any).
         self.n = len(self.fingers)
         # Per finger, its own joints' columns (robot dofs), for finger_joints_only.
