@@ -56,6 +56,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -132,7 +133,7 @@ class RetargetResult:
             site_names=np.asarray(self.site_names, dtype=str), model=np.asarray(self.model),
             model_xml=np.asarray(self.model_xml), step_time=self.step_time, hpe_t=self.hpe_t,
             keypoints=self.keypoints, settings=np.asarray(json.dumps(self.settings)),
-            model_assets=_zip_files(self.model_assets), **extra)
+            model_assets=zip_files(self.model_assets), **extra)
         # Whole or not at all: an interrupt or a full disk leaves the previous file.
         return write_with(path, lambda stream: np.savez_compressed(stream, **arrays))
 
@@ -202,8 +203,14 @@ class RetargetResult:
                        {k: data[k] for k in data.files if k not in known}, assets)
 
 
-def _zip_files(files: dict[str, bytes]) -> np.ndarray:
-    """A zip archive of ``files`` as a uint8 array (stored, not deflated: the npz is)."""
+def zip_files(files: Mapping[str, bytes]) -> np.ndarray:
+    """A zip archive of ``files`` as a uint8 array (stored, not deflated: the npz is): the
+    ``model_assets`` of a results or trial file.
+
+    Example:
+        >>> zip_files({}).dtype, zip_files({"a.stl": b"solid"}).size > 0
+        (dtype('uint8'), True)
+    """
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as archive:
         for name in sorted(files):

@@ -120,3 +120,26 @@ def test_the_allegro_on_the_mount_grasps_from_the_cli(tmp_path) -> None:
     assert fingers["little"]["pressed_steps"] == 0
     assert fingers["thumb"]["pressed_steps"] > 0
     assert "Hand `" in (out / "report.md").read_text()
+    # A trial file holds its meshes: its model compiles with plain MuJoCo from it alone.
+    import io
+    import zipfile
+
+    with np.load(out / entries["ball"]["file"]) as trial:
+        with zipfile.ZipFile(io.BytesIO(trial["model_assets"].tobytes())) as archive:
+            assets = {name: archive.read(name) for name in archive.namelist()}
+        model = mujoco.MjModel.from_xml_string(str(trial["model_xml"]), assets=assets)
+        assert model.nmesh > 0 and model.nq == trial["qpos"].shape[1]
+
+
+def test_a_generated_set_that_holds_its_robot_inline_gives_only_its_table_and_objects(
+        tmp_path) -> None:
+    from qpretarget.sim.objects import generate_objects, generated_scene_xml
+
+    made = generate_objects(3, seed=1, base="shadow_ur10_table")
+    (tmp_path / "scene.xml").write_text(generated_scene_xml(made, "shadow_ur10_table"))
+    hand = load_model("shadow_hand")
+    scene = Scene(mounted_hand_scene(hand, tmp_path, like=tmp_path / "scene.xml"),
+                  keypoint_map=hand.keypoint_map)
+    assert sorted(scene.objects) == sorted(obj.name for obj in made)
+    assert scene.robot_model().nq == 6 + hand.nq  # the mount and the hand, no arm
+    assert scene.model.body("table").id > 0

@@ -212,23 +212,43 @@ def _scene_name(robot: RobotModel) -> str:
 
 
 def _add_scene_parts(root: ElementTree.Element, scene_file: Path) -> None:
-    """Add the default classes, assets and world of the scene file (its robot left out:
-    its ``<include>`` and ``<custom>``) to the hand's MJCF ``root``."""
+    """Add the table, objects and what they need of the scene file to the hand's MJCF
+    ``root``: its default classes, its assets made in the file (materials, built-in
+    textures) and the bodies and geoms of its world that are not its robot's (a body is the
+    robot's when a joint other than a free joint is in its subtree). Its ``<include>``,
+    ``<custom>`` and the rest stay out, so a scene that includes its robot or holds it
+    inline (a generated set's ``scene.xml``) gives the same parts."""
     scene = ElementTree.parse(scene_file).getroot()
     defaults = root.find("default")
     if defaults is None:
         defaults = ElementTree.SubElement(root, "default")
+    classes = {element.get("class") for element in root.iter("default")}
     for section in scene.findall("default"):
-        for child in list(section):
-            defaults.append(child)
+        for child in section.iter("default"):
+            if child is not section and child.get("class") not in classes and \
+                    child in list(section):
+                defaults.append(child)
     assets = root.find("asset")
     if assets is None:
         assets = ElementTree.SubElement(root, "asset")
+    named = {(child.tag, child.get("name")) for child in assets}
     for section in scene.findall("asset"):
         for child in list(section):
-            assets.append(child)
+            if child.tag in ("material", "texture") and child.get("file") is None and \
+                    (child.tag, child.get("name")) not in named:
+                assets.append(child)
     worldbody = root.find("worldbody")
     assert worldbody is not None
+    # A light or camera of the hand's own model of the same name (the scene's copy of it)
+    # stays the hand's.
+    taken = {(element.tag, element.get("name")) for element in root.iter()
+             if element.get("name")}
     for section in scene.findall("worldbody"):
         for child in list(section):
-            worldbody.append(child)
+            if child.get("name") and (child.tag, child.get("name")) in taken:
+                continue
+            if child.tag == "body" and any(joint.tag == "joint" and joint.get("type") != "free"
+                                           for joint in child.iter()):
+                continue  # the scene's robot
+            if child.tag in ("body", "geom", "site", "light", "camera", "frame"):
+                worldbody.append(child)

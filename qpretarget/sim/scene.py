@@ -170,13 +170,15 @@ class TrialModel:
 
     Attributes:
         model: The compiled scene (one object).
-        xml: Its MJCF as one string; ``mujoco.MjModel.from_xml_string(xml)`` gives the same
-            model.
+        xml: Its MJCF as one string; ``mujoco.MjModel.from_xml_string(xml, assets)`` gives
+            the same model.
         obj: The object kept, with its size and place in this trial.
         robot_qpos: qpos address in ``model`` of each robot joint, in the robot's order.
         robot_dof: dof address in ``model`` of each robot joint, in the robot's order.
         actuator_joint: Per actuator of ``model``, the robot joint index it drives (-1 if
             it drives no robot joint with a position servo).
+        assets: The files ``xml`` names (meshes, textures, height fields), by the names it
+            gives them; empty for a scene of primitives, as the shipped ones are.
     """
 
     model: mujoco.MjModel
@@ -186,6 +188,7 @@ class TrialModel:
     robot_dof: np.ndarray
     actuator_joint: np.ndarray
     settings: dict[str, Any] = field(default_factory=dict)
+    assets: dict[str, bytes] = field(default_factory=dict)
 
     @property
     def object_qpos(self) -> int:
@@ -258,6 +261,8 @@ class Scene:
                 f"of type {', '.join(OBJECT_SHAPES.values())}"))
         self._keypoint_map = keypoint_map
         self._robot: RobotModel | None = None
+        #: The files the scene names (meshes, textures, height fields), read once.
+        self.assets = _named_files(spec, self.path.parent)
 
     @classmethod
     def load(cls, scene: str | Path, keypoint_map: Any = None) -> Scene:
@@ -389,9 +394,27 @@ class Scene:
                 actuator_joint[actuator] = joint_index.get(int(model.actuator_trnid[actuator, 0]),
                                                            -1)
         return TrialModel(model, xml, placed, robot_qpos, robot_dof, actuator_joint,
-                          settings={"scene": self.name, "object": name,
+                          assets=self.assets, settings={"scene": self.name, "object": name,
                                     "position": new_position.tolist(), "yaw": float(yaw),
                                     "scale": factor.tolist(), "kp_scale": servo_gains})
+
+
+def _named_files(spec: mujoco.MjSpec, folder: Path) -> dict[str, bytes]:
+    """The files of ``spec``'s meshes, textures and height fields, read from ``folder``, by
+    the names its MJCF gives them (joined to the compiler's folder for them)."""
+    files: dict[str, bytes] = {}
+    kinds = ((spec.meshes, spec.compiler.meshdir), (spec.textures, spec.compiler.texturedir),
+             (spec.hfields, spec.compiler.meshdir))
+    for elements, subfolder in kinds:
+        for element in elements:
+            name = str(getattr(element, "file", "") or "")
+            if not name:
+                continue
+            key = str(Path(subfolder) / name) if subfolder else name
+            path = Path(key) if Path(key).is_absolute() else folder / key
+            if path.is_file():
+                files[key] = path.read_bytes()
+    return files
 
 
 def volume(shape: str, size: np.ndarray) -> float:

@@ -36,6 +36,7 @@ from ..atomic_files import write_with
 from ..exceptions import InvalidParameter
 from ..keypoints import FINGERS
 from ..preprocess import Preprocessor
+from ..results import zip_files
 from ..retarget import Retargeter
 from ..synth import HumanHand
 from ..tasks.grasp_assist_task import DEFAULT_DEPTH, DEFAULT_RANGE
@@ -443,7 +444,8 @@ def trial_arrays(result: TrialResult) -> dict[str, Any]:
         "t": record["t"], "q": record["q"], "joint_names": np.asarray(result.joint_names),
         "ctrl": record["ctrl"], "object_pos": record["object_pos"],
         "object_quat": record["object_quat"], "object_joint": np.asarray(result.trial.obj.joint),
-        "model_xml": np.asarray(result.trial.xml), "keypoints": record["keypoints"],
+        "model_xml": np.asarray(result.trial.xml),
+        "model_assets": zip_files(result.trial.assets), "keypoints": record["keypoints"],
         "qpos": record["qpos"], "command": record["command"], "contacts": record["contacts"],
         "assist_active": record["assist_active"], "hand_geoms": record["hand_geoms"],
         "palm_contact": record["palm_contact"], "palm_distance": record["palm_distance"],
@@ -481,7 +483,9 @@ def save_trial(result: TrialResult, path: str | Path) -> Path:
 
     Keys: ``t`` (T,), ``q`` (T, nq robot) in the order of ``joint_names``, ``ctrl``
     (T, nu), ``object_pos`` (T, 3), ``object_quat`` (T, 4, w x y z), ``object_joint``,
-    ``model_xml`` (compiles with ``mujoco.MjModel.from_xml_string``), ``keypoints``
+    ``model_xml`` (compiles with ``mujoco.MjModel.from_xml_string``, given the files of
+    ``model_assets``, a zip archive as in OUT.npz, empty for a scene of primitives),
+    ``keypoints``
     (T, 21, 3, the latest human reading in the world, NaN where none), ``qpos`` (T, nq of
     the scene), ``command`` (the robot joint command after the assist), ``contacts``,
     ``assist_active`` (T, 5), ``press_depth`` (T, 5) [m] and ``finger_force`` (T, 5) [N]
