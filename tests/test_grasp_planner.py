@@ -104,8 +104,9 @@ def test_an_object_raised_on_a_post_is_grasped_from_the_top_not_pinched():
 
 def test_a_pinch_closes_the_retargeted_thumb_and_fingertips_on_the_objects_sides(robot):
     """The pinch is placed from the robot's own retargeted fingertips: where the thumb tip
-    and the index and middle tips are the object's width apart, their midpoint is at the
-    object's centre and the thumb on the side nearer the robot."""
+    and the index and middle tips are the object's width apart, their midpoint is below
+    the object's centre by plan.pinch_drop of its half-height and the thumb on the side
+    nearer the robot."""
     quat = turned([0, 0, 1], 0.4)
     obj = make("box", [0.02, 0.05, 0.015], [0.85, -0.05, TABLE + 0.015], quat)
     plan = GraspPlan()
@@ -113,7 +114,14 @@ def test_a_pinch_closes_the_retargeted_thumb_and_fingertips_on_the_objects_sides
     hand = HumanHand()
     palm = grasp_palm(robot, obj, obj.position, rotation(quat), plan, TABLE, None, hand)
     point, _ = pinch_geometry(robot, hand, 0.04)
-    assert np.allclose(palm[0] + palm[1] @ point, obj.position, atol=1e-9)
+    below = plan.pinch_drop * 0.015  # the box lies flat, 30 mm tall
+    assert plan.pinch_drop == 0.5
+    assert np.allclose(palm[0] + palm[1] @ point, obj.position - [0.0, 0.0, below],
+                       atol=1e-9)
+    # pinch_drop 0: at the centre
+    centred = grasp_palm(robot, obj, obj.position, rotation(quat),
+                         GraspPlan(pinch_drop=0.0), TABLE, None, hand)
+    assert np.allclose(centred[0] + centred[1] @ point, obj.position, atol=1e-9)
     # The palm faces down (within the turn that keeps the arm off the table).
     assert (palm[1] @ np.array([0.0, -1.0, 0.0]))[2] < -0.5
     # The retargeted tips at that closure: the thumb on the near side, the fingers far.

@@ -184,6 +184,10 @@ class GraspPlan:
         pinch_max_height: The tallest object [m] (its vertical extent) that ``"auto"``
             pinches from above instead of grasping it with the palm on its top (which
             brings the robot's fingertips and wrist down to the table).
+        pinch_drop: How far below the object's centre the pinch closes, as a share of the
+            object's vertical half-extent: the fingers come down at an angle and meet a
+            round object above their tips, so a pinch closed at the centre presses on its
+            upper half.
         thumb_lag: In a top grasp, the thumb starts closing this fraction of the close
             phase after the fingers (negative: the fingers after the thumb).
         clearance: Lowest height of the palm frame above the object's support (keeps the
@@ -211,6 +215,7 @@ class GraspPlan:
     top_max_width: float = 0.105
     top_max_pitch: float = 45.0
     pinch_max_height: float = 0.075
+    pinch_drop: float = 0.5
     arm_clearance: float = 0.02
     thumb_lag: float = 0.5
     clearance: float = 0.06
@@ -753,6 +758,8 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
         point, direction = pinch_geometry(robot, hand or HumanHand(), width)
         # in the planner's frame
         point, direction = frame[1].T @ (point - frame[0]), frame[1].T @ direction
+        closing = position - up * (plan.pinch_drop * support_extent(obj.shape, obj.size,
+                                                                     rotation, up))
         facing = np.array([0.0, -1.0, 0.0])
         facing = facing - direction * float(facing @ direction)
         facing /= np.linalg.norm(facing)
@@ -765,7 +772,7 @@ def grasp_palm(robot: RobotModel, obj: SceneObject, position: np.ndarray,
         for angle in np.radians(np.arange(0.0, plan.top_max_pitch + 1e-9, 5.0)):
             for sign in (1.0, -1.0):
                 turn = Rotation.from_rotvec(sign * angle * squeeze).as_matrix() @ palm_rotation
-                poses.append(_to_robot(frame, (position - turn @ point, turn)))
+                poses.append(_to_robot(frame, (closing - turn @ point, turn)))
         return _least_turned_clear(robot, poses, plan, surface or _flat_surface(
             obj, position, rotation, support_height))
     if kind == "top":
