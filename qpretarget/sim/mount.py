@@ -42,6 +42,7 @@ import numpy as np
 
 from ..exceptions import InvalidParameter
 from ..models import RobotModel
+from .demonstrations import planner_frame
 from .scene import scene_path
 
 #: The mount's joints: slides along the world's x, y, z, then hinges about x, y, z.
@@ -60,8 +61,10 @@ MOUNT_MASS = 0.05
 
 
 def home_rotation(robot: RobotModel) -> np.ndarray:
-    """The rotation (3, 3) of the hand frame in the world at zero mount joints: the fingers
-    (wrist to middle knuckle, or the mean knuckle) along +x, the palm facing down.
+    """The rotation (3, 3) of the hand frame in the world at zero mount joints: the palm
+    frame the grasp planner places (:func:`~qpretarget.sim.demonstrations.planner_frame`)
+    with its fingers along +x, the back of the hand up (the palm facing down) and, on a
+    right hand, the thumb's side toward +y.
 
     Example:
         >>> from qpretarget.models import load_model
@@ -69,24 +72,10 @@ def home_rotation(robot: RobotModel) -> np.ndarray:
         >>> bool(np.allclose(rotation @ rotation.T, np.eye(3)))
         True
     """
-    points = robot.hand_frame_keypoints()
-    mapped = robot.mapped
-    knuckles = [k for k in (5, 9, 13, 17) if mapped[k]]
-    if len(knuckles) < 2 or not mapped[0]:
-        raise InvalidParameter(
-            f"{robot.name}'s map needs the wrist and two finger knuckles (MCPs) to put the "
-            "hand on a mount; add them to its keypoint map.")
-    forward = points[knuckles].mean(axis=0) - points[0]
-    # The first knuckle is on the thumb's side (the index finger's, when mapped).
-    lateral = points[knuckles[0]] - points[knuckles[-1]]
-    lateral = lateral - forward * (lateral @ forward) / (forward @ forward)
-    x_axis = forward / np.linalg.norm(forward)
-    y_axis = lateral / np.linalg.norm(lateral)
-    if robot.side == "left":
-        y_axis = -y_axis  # a left hand palm down has its thumb toward -y
-    z_axis = np.cross(x_axis, y_axis)
-    hand_axes = np.column_stack([x_axis, y_axis, z_axis])  # in the hand frame
-    return hand_axes.T  # the hand frame's axes in the world: x, y, z as above
+    _, axes = planner_frame(robot)
+    # The planner's x (thumb side), y (back of the hand) and z (fingers) in the world.
+    world = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    return world @ axes.T
 
 
 def _matrix_to_quat(rotation: np.ndarray) -> np.ndarray:
