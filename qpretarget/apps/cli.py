@@ -1287,11 +1287,11 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--model", default=None, metavar="M",
                        help="another hand (a built-in name, an MJCF or URDF file) in place "
                             "of the scene's robot, on a six-dof actuated mount before the "
-                            "scene's table and objects (written as "
-                            "DIR/<hand>_mounted_table.xml)")
+                            "scene's table and objects, written as "
+                            "DIR/<hand>_mounted_table.xml (default: the scene's own robot)")
     grasp.add_argument("--keypoint-map", default=None, metavar="MAP",
                        help="with --model: its keypoint map (a shipped map's name, a JSON "
-                            "file or a dex-retargeting config; default: found as for "
+                            "file or a dex-retargeting config) (default: found as for "
                             "retarget --model)")
     grasp.add_argument("--kp-scale", type=_positive_float, default=None, metavar="F",
                        help="with --model: the factor on its finger servos' stiffness "

@@ -34,12 +34,14 @@ Example:
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 from xml.etree import ElementTree
 
 import numpy as np
 
+from ..atomic_files import write_text_atomic, write_with
 from ..exceptions import InvalidParameter
 from ..models import RobotModel
 from .demonstrations import planner_frame
@@ -189,10 +191,14 @@ def mounted_hand_scene(robot: RobotModel, out_dir: str | Path,
                                        name=f"qpretarget.kp_scale:{actuator_name}",
                                        data=f"{float(kp_scale)}")
     for file_name, content in robot.xml_assets().items():
-        (out / file_name).write_bytes(content)
+        write_with(out / file_name, partial(_write_bytes, content))
     path = out / f"{name or _scene_name(robot)}.xml"
-    path.write_text(ElementTree.tostring(root, encoding="unicode") + "\n")
+    write_text_atomic(path, ElementTree.tostring(root, encoding="unicode") + "\n")
     return path
+
+
+def _write_bytes(content: bytes, stream: IO[bytes]) -> None:
+    stream.write(content)
 
 
 def _scene_name(robot: RobotModel) -> str:
