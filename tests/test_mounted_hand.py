@@ -143,3 +143,19 @@ def test_a_generated_set_that_holds_its_robot_inline_gives_only_its_table_and_ob
     assert sorted(scene.objects) == sorted(obj.name for obj in made)
     assert scene.robot_model().nq == 6 + hand.nq  # the mount and the hand, no arm
     assert scene.model.body("table").id > 0
+
+
+def test_the_assist_finds_a_fingertip_whose_tip_link_has_no_geometry(tmp_path) -> None:
+    # The LEAP URDF's thumb tip is a fixed link of its own without collision geometry:
+    # the finger's last body with some is where the assist measures from.
+    from qpretarget.tasks import GraspAssistTask
+
+    path = shared_file("peers", "dex_urdf", "robots", "hands", "leap_hand",
+                       "leap_hand_right.urdf")
+    hand = load_model(str(path))
+    scene = Scene(mounted_hand_scene(hand, tmp_path), keypoint_map=hand.keypoint_map)
+    robot, trial = scene.robot_model(), scene.trial_model("ball")
+    task = GraspAssistTask(robot, trial.model, trial.obj.geom)
+    assert len(task.tip_geoms) == len(robot.fingers)
+    for body, geom in zip(task.tip_bodies, task.tip_geoms, strict=True):
+        assert trial.model.geom_bodyid[geom] == body

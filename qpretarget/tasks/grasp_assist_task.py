@@ -257,8 +257,12 @@ class GraspAssistTask(RowsIntoTask):
         for keypoint in self.tip_keypoints:
             body_name = robot.model.body(int(robot.keypoint_body_ids[keypoint])).name
             body = scene.body(body_name).id
-            geoms = [g for g in range(scene.ngeom) if scene.geom_bodyid[g] == body
-                     and (scene.geom_contype[g] or scene.geom_conaffinity[g])]
+            geoms = self._collision_geoms(scene, body)
+            # A tip frame of its own without geoms (a URDF's fixed tip link): the finger's
+            # last body with collision geometry is the fingertip.
+            while not geoms and body > 0 and scene.body_parentid[body] > 0:
+                body = int(scene.body_parentid[body])
+                geoms = self._collision_geoms(scene, body)
             if not geoms:
                 raise InvalidTaskDefinition(
                     f"The fingertip body {body_name!r} has no collision geom to measure "
@@ -289,6 +293,12 @@ class GraspAssistTask(RowsIntoTask):
         self._fromto = np.zeros(6)
         self._jacp = np.zeros((3, scene.nv))
         self._row = np.zeros(robot.model.nv)
+
+    @staticmethod
+    def _collision_geoms(scene: mujoco.MjModel, body: int) -> list[int]:
+        """The geoms of ``body`` that collide."""
+        return [g for g in range(scene.ngeom) if scene.geom_bodyid[g] == body
+                and (scene.geom_contype[g] or scene.geom_conaffinity[g])]
 
     def __repr__(self) -> str:
         return (f"{self.__class__.__name__}(depth={self.depth}, "
